@@ -1,0 +1,144 @@
+"""Static description of a worm: counts, geometry, joint axes and muscle grouping.
+
+A :class:`WormSpec` holds everything that fixes array *shapes* (number of segments, joints,
+muscles, contact points).  It is hashable and is never traced.  Everything that may be
+vmapped over (masses, damping, limits, contact constants, terrain slope, gravity) lives in
+the traced :class:`snakejax.model.System` built from it.
+
+Conventions (units: the cube side is the length unit, segment mass is the mass unit,
+time in seconds, so forces are mass·length/s² and torques mass·length²/s²):
+
+* Segments are numbered 0..n-1 along +x, the direction of travel.  Segment 0 is the
+  floating base.  In the straight pose, segment i's centre is at x = i·side.
+* Joint j joins segment j (parent) and j+1 (child) at their shared face, at height
+  ``hinge_height`` above the face centre (default 0: the face centre).  The joint axis is
+  given in the parent frame; the default, +y, is horizontal and perpendicular to the body,
+  so the worm bends in the vertical x-z plane.  Positive angle pitches the child nose-down
+  (right-hand rule about +y).
+* Muscle k drives the joints in column k of ``muscle_map`` (shape joints × muscles); the
+  default groups three adjacent joints per muscle, each receiving the muscle's full torque.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import numpy as np
+
+
+def _default_muscle_map(n_joints: int, n_muscles: int) -> tuple[tuple[float, ...], ...]:
+    """Contiguous groups of joints, as even as possible, one muscle each."""
+    bounds = np.linspace(0, n_joints, n_muscles + 1).round().astype(int)
+    rows = []
+    for j in range(n_joints):
+        k = int(np.searchsorted(bounds, j, side="right") - 1)
+        rows.append(tuple(1.0 if kk == k else 0.0 for kk in range(n_muscles)))
+    return tuple(rows)
+
+
+@dataclasses.dataclass(frozen=True)
+class WormSpec:
+    """The worm's static model (the original's defaults).
+
+    Attributes:
+        n_segments: number of cubic segments (original: 10).
+        side: cube side length (original: 1.0, the length unit).
+        mass: mass of each segment (original: 1.0).
+        n_muscles: number of muscles (original: 3).
+        joint_axes: per-joint hinge axis in the parent frame, shape (n_joints, 3); ``None``
+            gives +y for every joint.  Normalised on construction.
+        muscle_map: (n_joints, n_muscles) gain from muscle torque to joint torque; ``None``
+            gives contiguous groups (joints 3k, 3k+1, 3k+2 for muscle k by default).
+        hinge_height: height of the hinge line above the face centre, in [-side/2, side/2].
+        joint_limit: symmetric joint limit (rad), default pi/2 (±90°), enforced by a penalty.
+        joint_damping: viscous joint damping (torque·s/rad).
+        limit_stiffness: penalty stiffness beyond the limit (torque/rad).
+        limit_damping: penalty damping while beyond the limit (torque·s/rad).
+        contact_grid: contact points per cube edge: 2 samples the 8 corners, g > 2 samples
+            every surface point of a g×g×g lattice (26 points for g = 3, 56 for g = 4).
+    """
+
+    n_segments: int = 10
+    side: float = 1.0
+    mass: float = 1.0
+    n_muscles: int = 3
+    joint_axes: tuple[tuple[float, float, float], ...] | None = None
+    muscle_map: tuple[tuple[float, ...], ...] | None = None
+    hinge_height: float = 0.0
+    joint_limit: float = math.pi / 2
+    joint_damping: float = 0.05
+    limit_stiffness: float = 2000.0
+    limit_damping: float = 20.0
+    contact_grid: int = 2
+
+    def __post_init__(self):
+        if not isinstance(self.n_segments, (int, np.integer)) or self.n_segments < 2:
+            raise ValueError(f"WormSpec.n_segments must be an integer >= 2, got {self.n_segments!r}")
+        for name in ("side", "mass"):
+            v = getattr(self, name)
+            if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
+                raise ValueError(f"WormSpec.{name} must be a positive finite number, got {v!r}")
+        nj = self.n_segments - 1
+        if not isinstance(self.n_muscles, (int, np.integer)) or not 1 <= self.n_muscles <= nj:
+            raise ValueError(f"WormSpec.n_muscles must be an integer in [1, {nj}], got {self.n_muscles!r}")
+        if self.joint_axes is None:
+            axes = np.tile([0.0, 1.0, 0.0], (nj, 1))
+        else:
+            axes = np.asarray(self.joint_axes, dtype=float)
+            if axes.shape != (nj, 3):
+                raise ValueError(f"WormSpec.joint_axes must have shape ({nj}, 3), got {axes.shape}")
+            norms = np.linalg.norm(axes, axis=1)
+            if not np.all(np.isfinite(axes)) or np.any(norms < 1e-9):
+                raise ValueError("WormSpec.joint_axes must be finite and non-zero")
+            axes = axes / norms[:, None]
+        object.__setattr__(self, "joint_axes", tuple(tuple(float(c) for c in a) for a in axes))
+        if self.muscle_map is None:
+            mm = _default_muscle_map(nj, self.n_muscles)
+        else:
+            arr = np.asarray(self.muscle_map, dtype=float)
+            if arr.shape != (nj, self.n_muscles):
+                raise ValueError(
+                    f"WormSpec.muscle_map must have shape (n_joints, n_muscles) = ({nj}, {self.n_muscles}), "
+                    f"got {arr.shape}"
+                )
+            if not np.all(np.isfinite(arr)):
+                raise ValueError("WormSpec.muscle_map must be finite")
+            mm = tuple(tuple(float(c) for c in row) for row in arr)
+        object.__setattr__(self, "muscle_map", mm)
+        if not abs(self.hinge_height) <= self.side / 2:
+            raise ValueError(f"WormSpec.hinge_height must lie in [-side/2, side/2], got {self.hinge_height!r}")
+        if not 0 < self.joint_limit <= math.pi:
+            raise ValueError(f"WormSpec.joint_limit must be in (0, pi], got {self.joint_limit!r}")
+        for name in ("joint_damping", "limit_stiffness", "limit_damping"):
+            v = getattr(self, name)
+            if not (math.isfinite(v) and v >= 0):
+                raise ValueError(f"WormSpec.{name} must be finite and >= 0, got {v!r}")
+        if not isinstance(self.contact_grid, (int, np.integer)) or self.contact_grid < 2:
+            raise ValueError(f"WormSpec.contact_grid must be an integer >= 2, got {self.contact_grid!r}")
+
+    @property
+    def n_joints(self) -> int:
+        return self.n_segments - 1
+
+    @property
+    def n_dof(self) -> int:
+        """Generalized velocity dimension: 6 for the floating base plus one per hinge."""
+        return 6 + self.n_joints
+
+    @property
+    def length(self) -> float:
+        """Body length of the straight worm (length units)."""
+        return self.n_segments * self.side
+
+    def contact_points(self) -> np.ndarray:
+        """Contact sample points on one cube, in its body frame, shape (P, 3)."""
+        g = self.contact_grid
+        s = np.linspace(-0.5, 0.5, g) * self.side
+        pts = np.stack(np.meshgrid(s, s, s, indexing="ij"), axis=-1).reshape(-1, 3)
+        on_surface = np.any(np.isclose(np.abs(pts), self.side / 2), axis=1)
+        return pts[on_surface]
+
+    def muscle_matrix(self) -> np.ndarray:
+        """(n_joints, n_muscles) muscle-to-joint torque map."""
+        return np.asarray(self.muscle_map, dtype=float)
