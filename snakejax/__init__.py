@@ -14,7 +14,7 @@ Read top-down:
 * :mod:`snakejax.quantities` — centre of mass, energy, momentum.
 """
 
-from .integrate import Policy, TimeFunction, TorqueArray, Trajectory, simulate, step
+from .integrate import DEFAULT_DT, Policy, TimeFunction, TorqueArray, Trajectory, simulate, step
 from .model import ContactParams, System, make_system
 from .quantities import center_of_mass, kinetic_energy, momentum, potential_energy, total_energy
 from .spec import WormSpec
@@ -24,6 +24,7 @@ from .terrain import Plane, Terrain
 __version__ = "0.1.0"
 
 __all__ = [
+    "DEFAULT_DT",
     "ContactParams",
     "Plane",
     "Policy",

@@ -26,6 +26,10 @@ from .state import State, check_state
 
 METHODS = ("semi_implicit", "rk4")
 
+#: Default time step (s), chosen by ``experiments/contact_study.py`` for the default contact
+#: constants: stable, < 1% penetration, and converged in dt (see README).
+DEFAULT_DT = 2e-3
+
 
 class Derivative(eqx.Module):
     """Time derivatives of a state's continuous part (and the contact memory update)."""

@@ -1,0 +1,247 @@
+"""The original's muscle controller: periodic tent-basis torque profiles.
+
+Muscle k's torque at time t (torque units, mass·length²/s²) is
+
+    τ_k(t) = A · Σ_j (w_kj − ½) · B_j((t mod T) / T),
+
+with amplitude ``A = 80``, weights ``w_kj ∈ [0, 1]`` (j = 0..N−1) and period ``T``.  The
+original quotes the weight range as [−0.5, 0.5] but publishes weights in [0, 1]; the −½
+offset reconciles the two: the published numbers are stored as they are, the torque uses
+``w − ½``, so each muscle's torque lies in [−A/2, A/2] = [−40, 40].  ``B_j`` is the tent
+(hat) function of node j at phase j/N with half-width 1/N (T/N in time), periodic with
+period 1, so the sum is the periodic piecewise-linear interpolation of the node values
+``A·(w_kj − ½)``.  Muscle torques reach the joints through ``System.muscle_map`` (by default
+every joint of a muscle receives its full torque).
+
+Period units: the original states T ∈ [50, 250] without units and reports a learned period
+of 0.736576 s.  Both hold if the range is counted in steps of 5 ms, so here T is in seconds
+with bounds [0.25, 1.25] s (:data:`PERIOD_MIN`, :data:`PERIOD_MAX`); 0.736576 s is 147.3
+such steps.
+
+Flat parameter layout (``n_params = n_muscles·N + 1``, 28 for the default N = 9)::
+
+    theta = [w_00 … w_0(N−1),  w_10 … w_1(N−1),  …,  w_(M−1)0 … w_(M−1)(N−1),  T]
+
+i.e. muscle-major weights, then the period in seconds.  :class:`ControllerLayout` is the
+static description of that layout (counts and bounds); :class:`TentController` is the
+structured, traced form.  Optimizers should work on the unconstrained form
+(:meth:`ControllerLayout.from_unconstrained`, a sigmoid onto the box) so every iterate is a
+valid controller; user input goes through :meth:`ControllerLayout.validate`.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jaxtyping import Array, ArrayLike, Float, PRNGKeyArray
+
+AMPLITUDE = 80.0
+"""Torque amplitude A (torque units): a weight of 1 (0) gives +A/2 (−A/2) at its node."""
+
+PERIOD_UNIT = 0.005
+"""Seconds per unit of the original's period range [50, 250]."""
+
+PERIOD_MIN = 50 * PERIOD_UNIT
+"""Smallest period, 0.25 s."""
+
+PERIOD_MAX = 250 * PERIOD_UNIT
+"""Largest period, 1.25 s."""
+
+DEFAULT_N_NODES = 9
+"""Tent functions per muscle in the original."""
+
+
+def tent_basis(phase: Float[ArrayLike, ""], n_nodes: int) -> Float[Array, " N"]:
+    """Periodic tent functions at ``phase`` (in cycles; any real, period 1).
+
+    Node j sits at phase j/N; ``B_j(s) = max(0, 1 − N·|d_j|)`` with ``d_j`` the signed
+    periodic distance from s to j/N in [−½, ½).  At most two tents are non-zero and they
+    sum to one (partition of unity), so ``values @ tent_basis(s)`` interpolates ``values``
+    linearly and periodically.
+
+    Returns:
+        (N,) basis values in [0, 1].
+    """
+    if not isinstance(n_nodes, (int, np.integer)) or n_nodes < 1:
+        raise ValueError(f"tent_basis: n_nodes must be a positive integer, got {n_nodes!r}")
+    phase = jnp.asarray(phase)
+    nodes = jnp.arange(n_nodes, dtype=phase.dtype) / n_nodes
+    d = jnp.mod(phase - nodes + 0.5, 1.0) - 0.5
+    return jnp.maximum(0.0, 1.0 - n_nodes * jnp.abs(d))
+
+
+class TentController(eqx.Module):
+    """Structured controller: weights (n_muscles, N) in [0, 1] and period T (s).
+
+    Build from a flat vector with :meth:`ControllerLayout.unflatten`.
+    """
+
+    weights: Float[Array, "nm N"]
+    period: Float[Array, ""]
+    amplitude: float = eqx.field(static=True, default=AMPLITUDE)
+
+    def muscle_torques(self, t: Float[ArrayLike, ""]) -> Float[Array, " nm"]:
+        """τ_k(t) = A Σ_j (w_kj − ½) B_j(t/T), shape (n_muscles,), torque units."""
+        basis = tent_basis(jnp.asarray(t, self.weights.dtype) / self.period, self.weights.shape[-1])
+        return self.amplitude * ((self.weights - 0.5) @ basis)
+
+    def joint_torques(self, muscle_map: Float[Array, "nj nm"], t: Float[ArrayLike, ""]) -> Float[Array, " nj"]:
+        """Joint torques ``muscle_map @ τ(t)``, shape (n_joints,)."""
+        return muscle_map @ self.muscle_torques(t)
+
+
+@dataclasses.dataclass(frozen=True)
+class ControllerLayout:
+    """Static layout of a flat controller vector (hashable; safe as a jit static argument).
+
+    Attributes:
+        n_muscles: muscles (must match ``WormSpec.n_muscles``); original 3.
+        n_nodes: tent functions per muscle, N; original 9.
+        period_min, period_max: period bounds (s); default [0.25, 1.25] (see module doc).
+        amplitude: torque amplitude A (torque units); original 80.
+    """
+
+    n_muscles: int = 3
+    n_nodes: int = DEFAULT_N_NODES
+    period_min: float = PERIOD_MIN
+    period_max: float = PERIOD_MAX
+    amplitude: float = AMPLITUDE
+
+    def __post_init__(self):
+        for name in ("n_muscles", "n_nodes"):
+            v = getattr(self, name)
+            if not isinstance(v, (int, np.integer)) or v < 1:
+                raise ValueError(f"ControllerLayout.{name} must be a positive integer, got {v!r}")
+        if not (math.isfinite(self.period_min) and math.isfinite(self.period_max) and 0 < self.period_min < self.period_max):
+            raise ValueError(
+                f"ControllerLayout period bounds must satisfy 0 < period_min < period_max, "
+                f"got [{self.period_min!r}, {self.period_max!r}]"
+            )
+        if not (math.isfinite(self.amplitude) and self.amplitude > 0):
+            raise ValueError(f"ControllerLayout.amplitude must be positive, got {self.amplitude!r}")
+
+    @property
+    def n_weights(self) -> int:
+        return self.n_muscles * self.n_nodes
+
+    @property
+    def n_params(self) -> int:
+        """Length of the flat vector: ``n_muscles·n_nodes + 1``."""
+        return self.n_weights + 1
+
+    def bounds(self) -> tuple[np.ndarray, np.ndarray]:
+        """``(lower, upper)``, each (n_params,): weights in [0, 1], period in [period_min, period_max]."""
+        lo = np.concatenate([np.zeros(self.n_weights), [self.period_min]])
+        hi = np.concatenate([np.ones(self.n_weights), [self.period_max]])
+        return lo, hi
+
+    def names(self) -> list[str]:
+        """Human-readable name of each flat entry (``w[k,j]`` and ``period``)."""
+        return [f"w[{k},{j}]" for k in range(self.n_muscles) for j in range(self.n_nodes)] + ["period"]
+
+    # -- boundary checks (concrete values only) ------------------------------------------
+    def validate(self, theta: ArrayLike) -> np.ndarray:
+        """Check a concrete vector (n_params,) or batch (B, n_params); return it as float64 numpy.
+
+        Raises:
+            ValueError: wrong shape, non-finite entries or entries outside :meth:`bounds`,
+                naming the first offending entry.
+        """
+        arr = np.asarray(theta, dtype=float)
+        if arr.ndim not in (1, 2) or arr.shape[-1] != self.n_params:
+            raise ValueError(
+                f"controller parameters must have shape ({self.n_params},) or (B, {self.n_params}) "
+                f"for {self.n_muscles} muscles x {self.n_nodes} nodes + period, got {arr.shape}"
+            )
+        flat = arr.reshape(-1, self.n_params)
+        names = self.names()
+        bad = ~np.isfinite(flat)
+        if bad.any():
+            b, i = np.argwhere(bad)[0]
+            raise ValueError(f"controller parameter {names[i]} (candidate {b}) is not finite: {flat[b, i]!r}")
+        lo, hi = self.bounds()
+        out = (flat < lo) | (flat > hi)
+        if out.any():
+            b, i = np.argwhere(out)[0]
+            raise ValueError(
+                f"controller parameter {names[i]} (candidate {b}) = {flat[b, i]!r} is outside its bounds "
+                f"[{lo[i]:g}, {hi[i]:g}]" + (" (period in seconds)" if i == self.n_weights else "")
+            )
+        return arr
+
+    # -- structured <-> flat (traceable) ---------------------------------------------------
+    def unflatten(self, theta: Float[ArrayLike, " P"]) -> TentController:
+        """Flat (n_params,) → :class:`TentController` (no checks; traceable)."""
+        theta = jnp.asarray(theta)
+        if theta.shape != (self.n_params,):
+            raise ValueError(f"unflatten expects shape ({self.n_params},), got {theta.shape}")
+        w = theta[: self.n_weights].reshape(self.n_muscles, self.n_nodes)
+        return TentController(weights=w, period=theta[self.n_weights], amplitude=self.amplitude)
+
+    def flatten(self, controller: TentController) -> Float[Array, " P"]:
+        """:class:`TentController` → flat (n_params,)."""
+        if controller.weights.shape != (self.n_muscles, self.n_nodes):
+            raise ValueError(
+                f"controller weights must have shape ({self.n_muscles}, {self.n_nodes}), got {controller.weights.shape}"
+            )
+        return jnp.concatenate([controller.weights.reshape(-1), jnp.reshape(controller.period, (1,))])
+
+    # -- unconstrained reparametrisation (traceable) ----------------------------------------
+    def from_unconstrained(self, z: Float[ArrayLike, "... P"]) -> Float[Array, "... P"]:
+        """Map any real vector(s) into the box: ``lo + (hi − lo)·sigmoid(z)``.
+
+        Every output is a valid controller (strictly inside the bounds, up to rounding),
+        so optimizers can search over ``z`` freely.  Smooth, batched over leading axes.
+        """
+        z = jnp.asarray(z)
+        lo, hi = (jnp.asarray(b, z.dtype) for b in self.bounds())
+        return lo + (hi - lo) * jax.nn.sigmoid(z)
+
+    def to_unconstrained(self, theta: Float[ArrayLike, "... P"], eps: float = 1e-6) -> Float[Array, "... P"]:
+        """Inverse of :meth:`from_unconstrained` (logit), clipping to ``[eps, 1 − eps]`` of the box
+        so that boundary values (a weight of exactly 0 or 1) map to finite numbers."""
+        theta = jnp.asarray(theta)
+        lo, hi = (jnp.asarray(b, theta.dtype) for b in self.bounds())
+        u = jnp.clip((theta - lo) / (hi - lo), eps, 1.0 - eps)
+        return jnp.log(u) - jnp.log1p(-u)
+
+    def project(self, theta: Float[ArrayLike, "... P"]) -> Float[Array, "... P"]:
+        """Clip vector(s) onto the box (for projected-gradient or mutation schemes); NaN stays NaN."""
+        theta = jnp.asarray(theta)
+        lo, hi = (jnp.asarray(b, theta.dtype) for b in self.bounds())
+        return jnp.clip(theta, lo, hi)
+
+    def sample(self, key: PRNGKeyArray, shape: tuple[int, ...] = (), dtype=None) -> Float[Array, "... P"]:
+        """Uniform random controllers in the box, shape ``shape + (n_params,)``."""
+        lo, hi = self.bounds()
+        dtype = jnp.result_type(float) if dtype is None else dtype
+        return jax.random.uniform(
+            key, tuple(shape) + (self.n_params,), dtype=dtype, minval=jnp.asarray(lo, dtype), maxval=jnp.asarray(hi, dtype)
+        )
+
+
+# -- the original's learned controller -------------------------------------------------------
+
+LEE2009_PERIOD = 0.736576
+"""Learned period (s) of the original's published controller."""
+
+LEE2009_WEIGHTS = (
+    (0.419852, 0.449261, 0.107661, 0.939927, 0.678625, 0.021192, 0.0284052, 0.507091, 0.554658),
+    (0.924705, 0.886051, 0.0, 0.158451, 0.293836, 0.969938, 0.233705, 0.349936, 0.127819),
+    (0.966276, 0.828953, 0.674043, 0.638104, 0.502207, 0.878337, 0.832906, 0.95565, 0.672078),
+)
+"""Published weights of muscles 1–3 (rows), nine nodes each, in [0, 1]."""
+
+
+def lee2009() -> np.ndarray:
+    """The original's published controller as a flat vector (28,), for :class:`ControllerLayout` ()."""
+    return np.concatenate([np.asarray(LEE2009_WEIGHTS, dtype=float).reshape(-1), [LEE2009_PERIOD]])
+
+
+PRESETS = {"lee2009": lee2009}
+"""Named controllers: name → function returning the flat vector for the default layout."""

@@ -1,0 +1,168 @@
+"""Transformations (jit, vmap, grad), dtypes, bad input and blow-up detection."""
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import snakejax as sj
+
+F64 = jnp.float64
+PHASE = jnp.arange(9) * 0.8
+
+
+def wave(amplitude):
+    return lambda t: amplitude * jnp.sin(2 * jnp.pi * t / 0.7 - PHASE)
+
+
+def test_spec_validation_and_variants():
+    spec = sj.WormSpec(n_segments=6, n_muscles=2)
+    assert spec.n_joints == 5 and spec.n_dof == 11
+    assert spec.muscle_matrix().shape == (5, 2)
+    np.testing.assert_array_equal(sj.WormSpec().muscle_matrix().sum(0), [3, 3, 3])
+    np.testing.assert_array_equal(np.argmax(sj.WormSpec().muscle_matrix(), 1), [0, 0, 0, 1, 1, 1, 2, 2, 2])
+    assert sj.WormSpec().contact_points().shape == (8, 3)
+    assert sj.WormSpec(contact_grid=3).contact_points().shape == (26, 3)
+    for kwargs, word in [
+        (dict(n_segments=1), "n_segments"),
+        (dict(side=0.0), "side"),
+        (dict(mass=-1.0), "mass"),
+        (dict(side=float("nan")), "side"),
+        (dict(n_muscles=20), "n_muscles"),
+        (dict(joint_axes=((0, 1, 0),)), "joint_axes"),
+        (dict(muscle_map=((1.0,),)), "muscle_map"),
+        (dict(hinge_height=2.0), "hinge_height"),
+        (dict(joint_damping=-1.0), "joint_damping"),
+    ]:
+        with pytest.raises(ValueError, match=word):
+            sj.WormSpec(**kwargs)
+    with pytest.raises(ValueError, match="friction_model"):
+        sj.ContactParams(friction_model="magic")
+    with pytest.raises(ValueError, match="stiffness"):
+        sj.ContactParams(stiffness=-5.0)
+
+
+def test_bad_simulation_input_is_named():
+    system = sj.make_system(dtype=F64)
+    s0 = sj.initial_state(system)
+    zeros = lambda t: jnp.zeros(9)  # noqa: E731
+    with pytest.raises(ValueError, match="dt"):
+        sj.simulate(system, s0, zeros, -1e-3, 10)
+    with pytest.raises(ValueError, match="dt"):
+        sj.simulate(system, s0, zeros, 0.0, 10)
+    with pytest.raises(ValueError, match="n_steps"):
+        sj.simulate(system, s0, zeros, 1e-3, 0)
+    with pytest.raises(ValueError, match="stride"):
+        sj.simulate(system, s0, zeros, 1e-3, 10, stride=3)
+    with pytest.raises(ValueError, match="shape"):
+        sj.simulate(system, s0, jnp.zeros((10, 8)), 1e-3, 10)
+    with pytest.raises(ValueError, match="NaN"):
+        sj.simulate(system, s0, jnp.full((10, 9), jnp.nan), 1e-3, 10)
+    bad = eqx.tree_at(lambda s: s.q, s0, s0.q.at[2].set(jnp.nan))
+    with pytest.raises(ValueError, match="State.q"):
+        sj.simulate(system, bad, zeros, 1e-3, 10)
+    bad = eqx.tree_at(lambda s: s.q, s0, jnp.zeros(4))
+    with pytest.raises(ValueError, match="State.q"):
+        sj.simulate(system, bad, zeros, 1e-3, 10)
+    bad = eqx.tree_at(lambda s: s.quat, s0, 2 * s0.quat)
+    with pytest.raises(ValueError, match="quat"):
+        sj.simulate(system, bad, zeros, 1e-3, 10)
+    with pytest.raises(ValueError, match="method"):
+        sj.simulate(system, s0, zeros, 1e-3, 10, method="euler")
+
+
+def test_blow_up_is_detected_and_frozen():
+    """An absurdly stiff contact at a large dt explodes: flagged, with a finite frozen state."""
+    system = sj.make_system(contact=sj.ContactParams(stiffness=1e7, damping=0.0), dtype=F64)
+    s0 = sj.initial_state(system, clearance=0.2)
+    traj = sj.simulate(system, s0, lambda t: jnp.zeros(9), 1e-2, 200, stride=10)
+    assert bool(traj.blew_up)
+    assert np.isfinite(float(traj.blowup_time)) and float(traj.blowup_time) <= 2.0
+    assert all(np.all(np.isfinite(np.asarray(x))) for x in jax.tree_util.tree_leaves(traj.final))
+    with pytest.raises(FloatingPointError, match="blew up"):
+        traj.raise_if_blew_up()
+    ok = sj.simulate(sj.make_system(dtype=F64), sj.initial_state(sj.make_system(dtype=F64)), lambda t: jnp.zeros(9), 2e-3, 20)
+    assert not bool(ok.blew_up) and float(ok.blowup_time) == np.inf
+    ok.raise_if_blew_up()
+
+
+def _final_x(system, s0, amplitude, n=100, dt=2e-3):
+    traj = sj.simulate(system, s0, wave(amplitude), dt, n, stride=n)
+    return sj.center_of_mass(system, traj.final)[0]
+
+
+def test_vmap_over_programs_states_and_parameters_matches_loop():
+    system = sj.make_system(dtype=F64)
+    s0 = sj.initial_state(system)
+    amps = jnp.array([0.0, 10.0, 25.0])
+    batched = jax.jit(jax.vmap(lambda a: _final_x(system, s0, a)))(amps)
+    for a, b in zip(amps, batched):
+        assert float(_final_x(system, s0, a)) == pytest.approx(float(b), abs=1e-12)
+    # Over model / terrain parameters: a stack of systems with different slope and stiffness.
+    systems = jax.vmap(
+        lambda s, k: sj.make_system(terrain=sj.Plane(s), contact=sj.ContactParams(stiffness=k), dtype=F64)
+    )(jnp.array([0.0, 0.2]), jnp.array([1e4, 2e4]))
+    out = jax.jit(jax.vmap(lambda sy: _final_x(sy, sj.initial_state(sy), 20.0)))(systems)
+    single = _final_x(
+        sj.make_system(terrain=sj.Plane(0.2), contact=sj.ContactParams(stiffness=2e4), dtype=F64),
+        sj.initial_state(sj.make_system(terrain=sj.Plane(0.2), dtype=F64)),
+        20.0,
+    )
+    assert float(out[1]) == pytest.approx(float(single), abs=1e-9)
+    # Over initial states.
+    states = jax.vmap(lambda x: sj.initial_state(system, x=x))(jnp.array([0.0, 3.0]))
+    xs = jax.jit(jax.vmap(lambda s: _final_x(system, s, 20.0)))(states)
+    assert float(xs[1] - xs[0]) == pytest.approx(3.0, abs=1e-9)
+
+
+def test_float32_runs_and_agrees_with_float64():
+    s32 = sj.make_system(dtype=jnp.float32)
+    s64 = sj.make_system(dtype=F64)
+    x32 = _final_x(s32, sj.initial_state(s32), 20.0)
+    x64 = _final_x(s64, sj.initial_state(s64), 20.0)
+    assert x32.dtype == jnp.float32
+    assert float(x32) == pytest.approx(float(x64), abs=1e-3)
+
+
+def test_gradient_matches_central_differences_in_air():
+    """d(final COM height)/d(torque amplitude) for a worm tumbling in the air (smooth)."""
+    system = sj.make_system(dtype=F64)
+    s0 = sj.initial_state(system, clearance=5.0)
+
+    def f(a):
+        traj = sj.simulate(system, s0, wave(a), 2e-3, 100, stride=100)
+        kin = sj.kinematics.forward_kinematics(system, traj.final)
+        return kin.p[-1, 2] + kin.p[0, 0]
+
+    g = float(jax.grad(f)(15.0))
+    h = 1e-4
+    fd = float((f(15.0 + h) - f(15.0 - h)) / (2 * h))
+    assert g == pytest.approx(fd, rel=1e-6)
+    assert abs(g) > 1e-3
+
+
+@pytest.mark.parametrize("model", ["anchor", "velocity"])
+def test_gradient_matches_central_differences_on_ground(model):
+    """Short-horizon COM advance on the ground, both friction models."""
+    system = sj.make_system(contact=sj.ContactParams(friction_model=model), dtype=F64)
+    s0 = sj.initial_state(system)
+    f = jax.jit(lambda a: _final_x(system, s0, a, n=60))
+    g = float(jax.grad(f)(20.0))
+    h = 1e-5
+    fd = float((f(20.0 + h) - f(20.0 - h)) / (2 * h))
+    assert np.isfinite(g)
+    assert g == pytest.approx(fd, rel=1e-3, abs=1e-7)
+
+
+def test_gradient_finite_at_rest_state():
+    """Norms at zero (quaternion exponential, friction direction) give finite gradients."""
+    system = sj.make_system(dtype=F64)
+    s0 = sj.initial_state(system)
+
+    def f(vel):
+        st = eqx.tree_at(lambda s: s.vel, s0, vel)
+        return jnp.sum(sj.step(system, st, jnp.zeros(9), 2e-3).pos)
+
+    g = jax.grad(f)(jnp.zeros(6))
+    assert np.all(np.isfinite(np.asarray(g)))
