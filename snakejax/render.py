@@ -1,0 +1,142 @@
+"""Pictures of the worm: side-view snapshots, centre-of-mass advance, GIF animation.
+
+All drawing is in the sagittal x-z plane (the worm bends in it); each cube is drawn as the
+projection of its y = 0 cross-section, a square of the segment's side.
+"""
+
+from __future__ import annotations
+
+import pathlib
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from .kinematics import forward_kinematics
+from .model import System
+from .quantities import center_of_mass
+
+
+def _mpl():
+    import matplotlib
+
+    if matplotlib.get_backend().lower() not in ("agg", "module://matplotlib_inline.backend_inline"):
+        try:
+            matplotlib.use("Agg")
+        except Exception:  # pragma: no cover - backend already fixed by the user
+            pass
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def segment_outlines(system: System, states) -> np.ndarray:
+    """Side-view outlines of every segment, shape (T, nb, 4, 2) as (x, z); ``states`` stacked on axis 0."""
+    a = system.spec.side / 2
+    corners = jnp.array([[-a, 0, -a], [a, 0, -a], [a, 0, a], [-a, 0, a]], dtype=system.dtype)
+
+    def one(state):
+        kin = forward_kinematics(system, state)
+        pts = kin.p[:, None, :] + jnp.einsum("bij,cj->bci", kin.R, corners)
+        return pts[..., [0, 2]]
+
+    return np.asarray(jax.vmap(one)(states))
+
+
+def com_track(system: System, states) -> np.ndarray:
+    """Whole-body centre of mass over time, shape (T, 3)."""
+    return np.asarray(jax.vmap(lambda s: center_of_mass(system, s))(states))
+
+
+def _ground(ax, system, xlim):
+    xs = np.linspace(*xlim, 2)
+    zs = np.asarray(jax.vmap(lambda x: system.terrain.height(x, jnp.zeros_like(x)))(jnp.asarray(xs, system.dtype)))
+    ax.fill_between(xs, zs, zs.min() - 1.0, color="0.85", zorder=0)
+    ax.plot(xs, zs, color="0.4", lw=1)
+
+
+def _draw_worm(ax, outline, color, alpha=1.0):
+    from matplotlib.patches import Polygon
+
+    patches = []
+    for poly in outline:
+        p = Polygon(poly, closed=True, facecolor=color, edgecolor="k", lw=0.5, alpha=alpha)
+        ax.add_patch(p)
+        patches.append(p)
+    return patches
+
+
+def gait_figure(system: System, states, path=None, n_snapshots: int = 6, title: str | None = None):
+    """Side-view snapshots (stacked vertically, earliest on top) and COM advance vs time.
+
+    ``states`` is a stacked :class:`State` (e.g. ``traj.states``).  Saves to ``path`` if given
+    and returns the matplotlib figure.
+    """
+    plt = _mpl()
+    outl = segment_outlines(system, states)
+    com = com_track(system, states)
+    t = np.asarray(states.time)
+    T = len(t)
+    idx = np.unique(np.linspace(0, T - 1, n_snapshots).round().astype(int))
+    fig, (ax0, ax1) = plt.subplots(1, 2, figsize=(12, 4.5), gridspec_kw=dict(width_ratios=[1.6, 1]))
+    xlim = (outl[..., 0].min() - 1, outl[..., 0].max() + 1)
+    cmap = plt.get_cmap("viridis")
+    spacing = 2.5 * system.spec.side
+    for r, k in enumerate(idx):
+        off = (len(idx) - 1 - r) * spacing
+        o = outl[k].copy()
+        o[..., 1] += off
+        _draw_worm(ax0, o, cmap(r / max(len(idx) - 1, 1)))
+        ax0.text(xlim[0] + 0.2, off + 0.2, f"t = {t[k]:.2f} s", fontsize=8)
+        ax0.plot([xlim[0], xlim[1]], [off - 0.5 * system.spec.side] * 2, color="0.7", lw=0.5)
+    ax0.set_xlim(*xlim)
+    ax0.set_ylim(-1.0, (len(idx) - 1) * spacing + 2.5)
+    ax0.set_aspect("equal")
+    ax0.set_xlabel("x (length units)")
+    ax0.set_yticks([])
+    ax0.set_title("side view, snapshots")
+    ax1.plot(t, com[:, 0] - com[0, 0], color="C0")
+    ax1.set_xlabel("time (s)")
+    ax1.set_ylabel("centre-of-mass advance along x")
+    ax1.grid(alpha=0.3)
+    speed = (com[-1, 0] - com[0, 0]) / max(t[-1] - t[0], 1e-12)
+    ax1.set_title(f"advance (mean {speed:.3f} units/s)")
+    if title:
+        fig.suptitle(title)
+    fig.tight_layout()
+    if path is not None:
+        fig.savefig(path, dpi=110)
+    return fig
+
+
+def save_gif(system: System, states, path, fps: int = 20, max_frames: int = 200) -> pathlib.Path:
+    """Animate the side view of ``states`` into a GIF at ``path`` (Pillow writer)."""
+    plt = _mpl()
+    from matplotlib.animation import FuncAnimation, PillowWriter
+
+    outl = segment_outlines(system, states)
+    t = np.asarray(states.time)
+    frames = np.unique(np.linspace(0, len(t) - 1, min(max_frames, len(t))).round().astype(int))
+    fig, ax = plt.subplots(figsize=(8, 3))
+    xlim = (outl[..., 0].min() - 1, outl[..., 0].max() + 1)
+    zlo, zhi = outl[..., 1].min() - 0.5, outl[..., 1].max() + 1.0
+    _ground(ax, system, xlim)
+    ax.set_xlim(*xlim)
+    ax.set_ylim(zlo, zhi)
+    ax.set_aspect("equal")
+    ax.set_xlabel("x")
+    ax.set_ylabel("z")
+    patches = _draw_worm(ax, outl[0], "C1")
+    label = ax.text(0.01, 0.92, "", transform=ax.transAxes)
+
+    def update(k):
+        for p, poly in zip(patches, outl[k]):
+            p.set_xy(poly)
+        label.set_text(f"t = {t[k]:.2f} s")
+        return patches + [label]
+
+    anim = FuncAnimation(fig, update, frames=frames, blit=False)
+    path = pathlib.Path(path)
+    anim.save(path, writer=PillowWriter(fps=fps))
+    plt.close(fig)
+    return path
