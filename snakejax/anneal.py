@@ -1,0 +1,252 @@
+"""Batched simulated annealing with an ask/tell interface (evosax-style).
+
+Two strategies over a box ``[lower, upper]^D``, both maximising a score:
+
+* :class:`RestartAnnealing` — the original study's algorithm, batched.  Each iteration
+  proposes K candidates; each is, with probability r, a fresh uniform sample, otherwise a
+  Gaussian neighbour of the best so far (clipped to the box).  The best is kept and r is
+  multiplied by ``cooling`` (0.99) every iteration.  The original's pseudocode loops
+  ``while (r < epsilon)``, which never runs when r starts at 1; the intended loop is
+  ``while (r > epsilon)`` / a fixed number of iterations (the report ran 100), which is what
+  we run.
+* :class:`MetropolisAnnealing` — K independent Metropolis chains: each proposes a Gaussian
+  move, accepted with probability ``min(1, exp((f' − f) / T))``; T is multiplied by
+  ``temperature_cooling`` each iteration.
+
+Hyperparameters live in :class:`AnnealConfig`, whose float fields are traced leaves, so a
+sweep can ``vmap`` :func:`anneal_scan` over configs.  Scores that are NaN or flagged invalid
+count as −inf: a blown-up rollout can never become the best.
+"""
+
+from __future__ import annotations
+
+from typing import Callable
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+from jaxtyping import Array, Bool, Float, Int, PRNGKeyArray
+
+Evaluate = Callable[[Float[Array, "K D"]], tuple[Float[Array, " K"], Bool[Array, " K"]]]
+"""A batched objective: parameters (K, D) → (scores (K,), valid (K,))."""
+
+
+class AnnealConfig(eqx.Module):
+    """Annealing hyperparameters.  ``population`` is static (it fixes shapes); the rest are
+    traced leaves that may be vmapped over.
+
+    Attributes:
+        population: K, candidates evaluated per iteration (original: 105).
+        r0: initial exploration factor r (original: 1.0).
+        cooling: r ← cooling · r each iteration (original: 0.99).
+        neighbour_scale: std of a neighbour step as a fraction of each box side.
+        temperature0: initial Metropolis temperature (score units).
+        temperature_cooling: T ← temperature_cooling · T each iteration.
+    """
+
+    population: int = eqx.field(static=True)
+    r0: Float[Array, ""]
+    cooling: Float[Array, ""]
+    neighbour_scale: Float[Array, ""]
+    temperature0: Float[Array, ""]
+    temperature_cooling: Float[Array, ""]
+
+    def __init__(
+        self,
+        population: int = 64,
+        r0=1.0,
+        cooling=0.99,
+        neighbour_scale=0.05,
+        temperature0=0.05,
+        temperature_cooling=0.97,
+    ):
+        if not isinstance(population, int) or population < 1:
+            raise ValueError(f"AnnealConfig.population must be a positive integer, got {population!r}")
+        for name, v, lo, hi in (
+            ("r0", r0, 0.0, 1.0),
+            ("cooling", cooling, 0.0, 1.0),
+            ("neighbour_scale", neighbour_scale, 0.0, 10.0),
+            ("temperature0", temperature0, 0.0, 1e9),
+            ("temperature_cooling", temperature_cooling, 0.0, 1.0),
+        ):
+            if isinstance(v, (int, float)) and not (lo <= v <= hi):
+                raise ValueError(f"AnnealConfig.{name} must lie in [{lo}, {hi}], got {v!r}")
+        f = jnp.result_type(float)
+        self.population = population
+        self.r0 = jnp.asarray(r0, f)
+        self.cooling = jnp.asarray(cooling, f)
+        self.neighbour_scale = jnp.asarray(neighbour_scale, f)
+        self.temperature0 = jnp.asarray(temperature0, f)
+        self.temperature_cooling = jnp.asarray(temperature_cooling, f)
+
+
+class AnnealState(eqx.Module):
+    """Search state shared by both strategies (fields unused by one strategy stay fixed).
+
+    Attributes:
+        best_params: (D,) best candidate so far; best_score: () its score (−inf before any).
+        current: (K, D) Metropolis chain positions; current_score: (K,).
+        r: () exploration factor; temperature: () Metropolis temperature.
+        iteration: () completed iterations; evaluations: () candidates evaluated.
+    """
+
+    best_params: Float[Array, " D"]
+    best_score: Float[Array, ""]
+    current: Float[Array, "K D"]
+    current_score: Float[Array, " K"]
+    r: Float[Array, ""]
+    temperature: Float[Array, ""]
+    iteration: Int[Array, ""]
+    evaluations: Int[Array, ""]
+
+
+def _uniform(key, lower, upper, shape):
+    return lower + (upper - lower) * jax.random.uniform(key, shape + lower.shape, dtype=lower.dtype)
+
+
+def _neighbours(key, centre, lower, upper, scale):
+    step = scale * (upper - lower) * jax.random.normal(key, centre.shape, dtype=centre.dtype)
+    return jnp.clip(centre + step, lower, upper)
+
+
+def _clean(scores, valid):
+    return jnp.where(valid & jnp.isfinite(scores), scores, -jnp.inf)
+
+
+class Strategy(eqx.Module):
+    """Ask/tell interface.  ``init → (ask → evaluate → tell)*``; all methods are pure.
+
+    Construct with the box: ``RestartAnnealing(lower, upper)`` (both (D,)).
+    """
+
+    lower: Float[Array, " D"]
+    upper: Float[Array, " D"]
+
+    def init(self, key: PRNGKeyArray, config: AnnealConfig) -> AnnealState:
+        K, f = config.population, self.lower.dtype
+        start = _uniform(key, self.lower, self.upper, (K,))
+        return AnnealState(
+            best_params=start[0],
+            best_score=jnp.array(-jnp.inf, f),
+            current=start,
+            current_score=jnp.full((K,), -jnp.inf, f),
+            r=config.r0.astype(f),
+            temperature=config.temperature0.astype(f),
+            iteration=jnp.array(0, jnp.int32),
+            evaluations=jnp.array(0, jnp.int32),
+        )
+
+    def ask(self, key, state: AnnealState, config: AnnealConfig) -> Float[Array, "K D"]:
+        raise NotImplementedError
+
+    def tell(self, key, state: AnnealState, population, scores, valid, config: AnnealConfig) -> AnnealState:
+        raise NotImplementedError
+
+
+class RestartAnnealing(Strategy):
+    """The original study's restart-style annealing, K proposals per iteration."""
+
+    def ask(self, key, state, config):
+        k_mix, k_fresh, k_step = jax.random.split(key, 3)
+        K = config.population
+        fresh = _uniform(k_fresh, self.lower, self.upper, (K,))
+        near = _neighbours(k_step, jnp.broadcast_to(state.best_params, fresh.shape), self.lower, self.upper,
+                           config.neighbour_scale)
+        # Before anything was scored there is no "best" to stay near: sample fresh.
+        explore = (jax.random.uniform(k_mix, (K,), dtype=state.r.dtype) < state.r) | ~jnp.isfinite(state.best_score)
+        return jnp.where(explore[:, None], fresh, near)
+
+    def tell(self, key, state, population, scores, valid, config):
+        s = _clean(scores, valid)
+        i = jnp.argmax(s)
+        better = s[i] > state.best_score
+        return eqx.tree_at(
+            lambda st: (st.best_params, st.best_score, st.r, st.iteration, st.evaluations),
+            state,
+            (
+                jnp.where(better, population[i], state.best_params),
+                jnp.where(better, s[i], state.best_score),
+                state.r * config.cooling,
+                state.iteration + 1,
+                state.evaluations + population.shape[0],
+            ),
+        )
+
+
+class MetropolisAnnealing(Strategy):
+    """K independent Metropolis chains with a geometric temperature schedule."""
+
+    def ask(self, key, state, config):
+        started = jnp.isfinite(state.current_score)
+        near = _neighbours(key, state.current, self.lower, self.upper, config.neighbour_scale)
+        return jnp.where(started[:, None], near, state.current)
+
+    def tell(self, key, state, population, scores, valid, config):
+        s = _clean(scores, valid)
+        u = jax.random.uniform(key, s.shape, dtype=s.dtype)
+        gain = s - state.current_score
+        accept = jnp.isfinite(s) & (
+            ~jnp.isfinite(state.current_score) | (gain >= 0) | (u < jnp.exp(jnp.minimum(gain, 0.0) / state.temperature))
+        )
+        current = jnp.where(accept[:, None], population, state.current)
+        current_score = jnp.where(accept, s, state.current_score)
+        i = jnp.argmax(s)
+        better = s[i] > state.best_score
+        return AnnealState(
+            best_params=jnp.where(better, population[i], state.best_params),
+            best_score=jnp.where(better, s[i], state.best_score),
+            current=current,
+            current_score=current_score,
+            r=state.r * config.cooling,
+            temperature=state.temperature * config.temperature_cooling,
+            iteration=state.iteration + 1,
+            evaluations=state.evaluations + population.shape[0],
+        )
+
+
+class IterationRecord(eqx.Module):
+    """What one iteration saw: the population's scores and the state after ``tell``."""
+
+    best_score: Float[Array, ""]
+    mean: Float[Array, ""]
+    std: Float[Array, ""]
+    valid_fraction: Float[Array, ""]
+    r: Float[Array, ""]
+    temperature: Float[Array, ""]
+    evaluations: Int[Array, ""]
+
+
+def iteration(strategy: Strategy, config: AnnealConfig, evaluate: Evaluate, key, state: AnnealState):
+    """One ask → evaluate → tell.  ``key`` is the run key; the iteration's key is derived from
+    it and ``state.iteration`` so that a resumed run draws exactly the same numbers."""
+    k_ask, k_tell = jax.random.split(jax.random.fold_in(key, state.iteration))
+    pop = strategy.ask(k_ask, state, config)
+    scores, valid = evaluate(pop)
+    new = strategy.tell(k_tell, state, pop, scores, valid, config)
+    s = _clean(scores, valid)
+    ok = jnp.isfinite(s)
+    n_ok = jnp.maximum(jnp.sum(ok), 1)
+    mean = jnp.sum(jnp.where(ok, s, 0.0)) / n_ok
+    std = jnp.sqrt(jnp.sum(jnp.where(ok, (s - mean) ** 2, 0.0)) / n_ok)
+    rec = IterationRecord(
+        best_score=new.best_score,
+        mean=mean,
+        std=std,
+        valid_fraction=jnp.mean(ok.astype(s.dtype)),
+        r=new.r,
+        temperature=new.temperature,
+        evaluations=new.evaluations,
+    )
+    return new, rec
+
+
+def init_key(key):
+    """The key :meth:`Strategy.init` uses: a stream apart from the per-iteration keys."""
+    return jax.random.fold_in(key, 0x7FFFFFFF)
+
+
+def anneal_scan(strategy: Strategy, config: AnnealConfig, evaluate: Evaluate, key, iterations: int):
+    """Run ``iterations`` iterations inside ``lax.scan`` (jittable, vmappable over ``config``
+    and ``key``).  Returns the final state and the stacked per-iteration records."""
+    state = strategy.init(init_key(key), config)
+    return jax.lax.scan(lambda st, _: iteration(strategy, config, evaluate, key, st), state, None, length=iterations)

@@ -1,0 +1,89 @@
+"""The annealing schedules on cheap analytic objectives (the worm is tested in test_train)."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from snakejax import anneal
+
+D = 5
+LO, HI = jnp.zeros(D), jnp.ones(D)
+TARGET = jnp.linspace(0.2, 0.8, D)
+
+
+def sphere(pop):
+    """Maximum 0 at TARGET; candidates with x0 > 0.95 are 'blown up' (invalid, NaN score)."""
+    score = -jnp.sum((pop - TARGET) ** 2, axis=-1)
+    valid = pop[:, 0] < 0.95
+    return jnp.where(valid, score, jnp.nan), valid
+
+
+@pytest.mark.parametrize("cls", [anneal.RestartAnnealing, anneal.MetropolisAnnealing])
+def test_schedule_bounds_monotone_best_and_determinism(cls):
+    strat = cls(LO, HI)
+    cfg = anneal.AnnealConfig(population=32, neighbour_scale=0.1)
+    key = jax.random.PRNGKey(3)
+    run = jax.jit(lambda k: anneal.anneal_scan(strat, cfg, sphere, k, 60))
+    final, rec = run(key)
+    r = np.asarray(rec.r)
+    np.testing.assert_allclose(r, 0.99 ** np.arange(1, 61), rtol=1e-5)
+    best = np.asarray(rec.best_score)
+    assert np.all(np.diff(best) >= 0), "the best never gets worse"
+    assert best[-1] > -0.02 and best[-1] > best[0]
+    assert float(final.best_params[0]) < 0.95  # an invalid candidate never becomes the best
+    assert int(final.evaluations) == 60 * 32
+    # Every proposal stays in the box.
+    state = strat.init(anneal.init_key(key), cfg)
+    for i in range(5):
+        pop = strat.ask(jax.random.PRNGKey(i), state, cfg)
+        assert pop.shape == (32, D)
+        assert bool(jnp.all((pop >= LO) & (pop <= HI)))
+        state, _ = anneal.iteration(strat, cfg, sphere, key, state)
+    # Deterministic given the seed; a different seed differs.
+    again, rec2 = run(key)
+    np.testing.assert_array_equal(np.asarray(again.best_params), np.asarray(final.best_params))
+    other, _ = run(jax.random.PRNGKey(4))
+    assert not np.array_equal(np.asarray(other.best_params), np.asarray(final.best_params))
+
+
+def test_step_by_step_equals_scan_so_resume_is_exact():
+    strat = anneal.RestartAnnealing(LO, HI)
+    cfg = anneal.AnnealConfig(population=16)
+    key = jax.random.PRNGKey(0)
+    final, _ = anneal.anneal_scan(strat, cfg, sphere, key, 20)
+    state = strat.init(anneal.init_key(key), cfg)
+    step = jax.jit(lambda st: anneal.iteration(strat, cfg, sphere, key, st))
+    for _ in range(20):
+        state, _ = step(state)
+    np.testing.assert_array_equal(np.asarray(state.best_params), np.asarray(final.best_params))
+
+
+def test_config_vmaps_for_sweeps():
+    strat = anneal.RestartAnnealing(LO, HI)
+    cfgs = jax.vmap(lambda c, s: anneal.AnnealConfig(population=16, cooling=c, neighbour_scale=s))(
+        jnp.array([0.9, 0.99]), jnp.array([0.02, 0.2])
+    )
+    final, rec = jax.jit(jax.vmap(lambda c: anneal.anneal_scan(strat, c, sphere, jax.random.PRNGKey(1), 10)))(cfgs)
+    assert rec.r.shape == (2, 10)
+    np.testing.assert_allclose(np.asarray(rec.r[:, -1]), [0.9**10, 0.99**10], rtol=1e-5)
+
+
+def test_metropolis_accepts_worse_moves_when_hot():
+    strat = anneal.MetropolisAnnealing(LO, HI)
+    hot = anneal.AnnealConfig(population=64, temperature0=1e3, temperature_cooling=1.0)
+    cold = anneal.AnnealConfig(population=64, temperature0=1e-9, temperature_cooling=1.0)
+    key = jax.random.PRNGKey(2)
+
+    def mean_score(cfg):
+        _, rec = anneal.anneal_scan(strat, cfg, sphere, key, 40)
+        return float(rec.mean[-1])
+
+    assert mean_score(cold) > mean_score(hot)
+
+
+def test_config_validation():
+    with pytest.raises(ValueError, match="population"):
+        anneal.AnnealConfig(population=0)
+    with pytest.raises(ValueError, match="cooling"):
+        anneal.AnnealConfig(cooling=1.5)
