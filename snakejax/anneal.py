@@ -219,7 +219,7 @@ class IterationRecord(eqx.Module):
 def iteration(strategy: Strategy, config: AnnealConfig, evaluate: Evaluate, key, state: AnnealState):
     """One ask → evaluate → tell.  ``key`` is the run key; the iteration's key is derived from
     it and ``state.iteration`` so that a resumed run draws exactly the same numbers."""
-    k_ask, k_tell = jax.random.split(jax.random.fold_in(key, state.iteration))
+    k_ask, k_tell = iteration_keys(key, state.iteration)
     pop = strategy.ask(k_ask, state, config)
     scores, valid = evaluate(pop)
     new = strategy.tell(k_tell, state, pop, scores, valid, config)
@@ -238,6 +238,11 @@ def iteration(strategy: Strategy, config: AnnealConfig, evaluate: Evaluate, key,
         evaluations=new.evaluations,
     )
     return new, rec
+
+
+def iteration_keys(key, i):
+    """The (ask, tell) keys of iteration ``i`` of the run keyed by ``key``."""
+    return jax.random.split(jax.random.fold_in(key, i))
 
 
 def init_key(key):

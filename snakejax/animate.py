@@ -1,0 +1,39 @@
+"""``snakejax animate CONTROLLER.json``: render the GIF (and side view) of any controller."""
+
+from __future__ import annotations
+
+import pathlib
+
+from .controller_io import resolve_controller
+from .evaluate import DEFAULT_DT
+from .figures import gait_trajectory
+from .objective import ObjectiveConfig
+from .render import _mpl, gait_figure, save_gif
+
+
+def add_arguments(p):
+    p.add_argument("controller", help="lee2009 or a controller JSON file")
+    p.add_argument("--out", default=None, help="GIF path (default: next to the controller, or ./<name>.gif)")
+    p.add_argument("--slope", type=float, default=0.0)
+    p.add_argument("--friction", type=float, default=1.0)
+    p.add_argument("--dt", type=float, default=DEFAULT_DT)
+    p.add_argument("--seconds", type=float, default=None, help="simulated time (default: three march/pause cycles)")
+
+
+def run(args) -> int:
+    saved = resolve_controller(args.controller)
+    if not args.dt > 0:
+        raise ValueError(f"--dt must be positive, got {args.dt}")
+    src = pathlib.Path(args.controller)
+    default = src.with_suffix(".gif") if src.suffix == ".json" else pathlib.Path(f"{saved.name or 'controller'}.gif")
+    out = pathlib.Path(args.out) if args.out else default
+    out.parent.mkdir(parents=True, exist_ok=True)
+    system, states, frame_dt = gait_trajectory(
+        saved.params, saved.layout, saved.spec, ObjectiveConfig(), args.slope, args.friction, args.dt, args.seconds
+    )
+    save_gif(system, states, out, fps=int(round(1 / frame_dt)), max_frames=240)
+    fig = gait_figure(system, states, out.with_suffix(".png"), n_snapshots=8, title=f"{saved.name} gait")
+    _mpl().close(fig)
+    print(f"wrote {out}")
+    print(f"wrote {out.with_suffix('.png')}")
+    return 0

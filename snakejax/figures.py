@@ -1,0 +1,95 @@
+"""Figures of a training run: learning curve, muscle control functions, gait and GIF."""
+
+from __future__ import annotations
+
+import pathlib
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from .controller import ControllerLayout
+from .gait import MarchPause
+from .integrate import simulate
+from .model import ContactParams, make_system
+from .objective import ObjectiveConfig
+from .render import _mpl, gait_figure, save_gif
+from .spec import WormSpec
+from .state import initial_state
+from .terrain import Plane
+
+
+def learning_curve(history: list[dict], path=None):
+    """Best score and population mean ± std against iteration (and evaluations on top)."""
+    plt = _mpl()
+    it = np.array([r["iteration"] for r in history])
+    best = np.array([r["best_speed"] for r in history])
+    mean = np.array([r["population_mean"] for r in history])
+    std = np.array([r["population_std"] for r in history])
+    fig, ax = plt.subplots(figsize=(6.5, 4))
+    ax.fill_between(it, mean - std, mean + std, color="C1", alpha=0.2, label="population mean ± std")
+    ax.plot(it, mean, color="C1", lw=1)
+    ax.plot(it, best, color="C0", lw=2, label="best so far")
+    ax.axhline(0.52, color="0.5", ls="--", lw=1, label="original (ODE), 0.52")
+    ax.set_xlabel("iteration")
+    ax.set_ylabel("forward speed (length units / s)")
+    ax.grid(alpha=0.3)
+    ax.legend(loc="lower right", fontsize=8)
+    if history:
+        ax.set_title(f"learning curve: {history[-1]['evaluations']} evaluations")
+    fig.tight_layout()
+    if path is not None:
+        fig.savefig(path, dpi=110)
+        plt.close(fig)
+    return fig
+
+
+def control_functions(theta, layout: ControllerLayout, path=None):
+    """Each muscle's torque τ_k(t) over one period."""
+    plt = _mpl()
+    ctrl = layout.unflatten(jnp.asarray(theta, jnp.float32))
+    T = float(theta[-1])
+    t = np.linspace(0.0, T, 400)
+    tau = np.asarray(jax.vmap(ctrl.muscle_torques)(jnp.asarray(t, jnp.float32)))
+    fig, ax = plt.subplots(figsize=(6.5, 4))
+    nodes = np.arange(layout.n_nodes) * T / layout.n_nodes
+    for k in range(layout.n_muscles):
+        ax.plot(t, tau[:, k], label=f"muscle {k + 1}")
+        w = np.asarray(theta[k * layout.n_nodes : (k + 1) * layout.n_nodes])
+        ax.plot(nodes, layout.amplitude * (w - 0.5), "o", ms=3, color=f"C{k}")
+    ax.set_xlabel("time within the period (s)")
+    ax.set_ylabel("muscle torque")
+    ax.set_title(f"control functions (period {T:.3f} s)")
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    if path is not None:
+        fig.savefig(path, dpi=110)
+        plt.close(fig)
+    return fig
+
+
+def gait_trajectory(theta, layout: ControllerLayout, spec: WormSpec, objective: ObjectiveConfig, slope=0.0,
+                    friction=1.0, dt=2e-3, seconds=None, frame_dt=0.04):
+    """Simulate the march/pause gait of ``theta`` and return (system, recorded states)."""
+    system = make_system(spec, contact=ContactParams(friction=friction), terrain=Plane(slope))
+    s0 = initial_state(system)
+    policy = MarchPause(controller=layout.unflatten(jnp.asarray(theta, system.dtype)), muscle_map=system.muscle_map,
+                        config=objective.gait)
+    seconds = objective.max_time if seconds is None else seconds
+    stride = max(1, int(round(frame_dt / dt)))
+    n = max(stride, int(round(seconds / dt)) // stride * stride)
+    traj = jax.jit(lambda s: simulate(system, s, policy, dt, n, stride))(s0)
+    traj.raise_if_blew_up()
+    states = jax.tree_util.tree_map(lambda a, b: jnp.concatenate([a[None], b]), s0, traj.states)
+    return system, states, stride * dt
+
+
+def gait_artifacts(theta, layout, spec, objective, config, out):
+    """Write ``gait.png`` and ``gait.gif`` for ``theta`` into ``out``."""
+    plt = _mpl()
+    out = pathlib.Path(out)
+    system, states, frame_dt = gait_trajectory(theta, layout, spec, objective, config.slope, config.friction, config.dt)
+    fig = gait_figure(system, states, out / "gait.png", n_snapshots=8, title="learned gait (march/pause)")
+    plt.close(fig)
+    save_gif(system, states, out / "gait.gif", fps=int(round(1 / frame_dt)), max_frames=240)

@@ -1,0 +1,406 @@
+"""The main job: learn a gait with batched simulated annealing (``snakejax train``).
+
+A run folder holds::
+
+    config.json            the TrainConfig (resume reads it back)
+    checkpoint.npz         annealing state + history after the last finished iteration
+    history.csv            one row per iteration (best, population mean/spread, r, budget, wall time)
+    best_controller.json   the best controller (the format ``snakejax evaluate`` reads)
+    learning_curve.png     best and population scores vs iteration
+    controls.png           the three muscles' torque over one period
+    gait.png               side-view snapshots and centre-of-mass advance of the best gait
+    gait.gif               animation of the best gait
+    summary.json           final numbers
+
+Resuming (``--resume RUN``) continues from the checkpoint.  Every random draw is keyed by
+(seed, iteration), so a run that was killed and resumed ends with exactly the result of an
+uninterrupted run.  Checkpoints are written atomically (temporary file + rename).
+"""
+
+from __future__ import annotations
+
+import csv
+import dataclasses
+import hashlib
+import json
+import os
+import pathlib
+import sys
+import time
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from . import anneal
+from .controller import ControllerLayout
+from .controller_io import save_controller
+from .evaluate import DEFAULT_DT, evaluate
+from .gait import GaitConfig
+from .objective import ObjectiveConfig, horizon_steps
+from .spec import WormSpec
+
+STRATEGIES = {"restart": anneal.RestartAnnealing, "metropolis": anneal.MetropolisAnnealing}
+CHECKPOINT_VERSION = 1
+HISTORY_FIELDS = (
+    "iteration",
+    "best_speed",
+    "population_mean",
+    "population_std",
+    "valid_fraction",
+    "r",
+    "temperature",
+    "evaluations",
+    "sim_steps",
+    "wall_time",
+)
+
+
+@dataclasses.dataclass(frozen=True)
+class TrainConfig:
+    """Everything that determines a training run's result (saved as ``config.json``).
+
+    The default budget (64 candidates × 25 iterations) finishes in a few minutes on 2 cores;
+    the original ran 105 candidates × 100 iterations.
+    """
+
+    strategy: str = "restart"
+    population: int = 64
+    iterations: int = 25
+    seed: int = 0
+    slope: float = 0.0
+    friction: float = 1.0
+    dt: float = DEFAULT_DT
+    n_nodes: int = 9
+    r0: float = 1.0
+    cooling: float = 0.99
+    neighbour_scale: float = 0.05
+    temperature0: float = 0.05
+    temperature_cooling: float = 0.97
+    march_time: float = 3.0
+    max_pause: float = 2.0
+    n_cycles: int = 3
+    dtype: str = "float32"
+
+    def __post_init__(self):
+        if self.strategy not in STRATEGIES:
+            raise ValueError(f"strategy must be one of {sorted(STRATEGIES)}, got {self.strategy!r}")
+        for name in ("population", "iterations", "n_nodes", "n_cycles"):
+            v = getattr(self, name)
+            if not isinstance(v, int) or v < 1:
+                raise ValueError(f"{name} must be a positive integer, got {v!r}")
+        if not isinstance(self.seed, int) or self.seed < 0:
+            raise ValueError(f"seed must be a non-negative integer, got {self.seed!r}")
+        if not (np.isfinite(self.dt) and self.dt > 0):
+            raise ValueError(f"dt must be positive, got {self.dt!r}")
+        if not np.isfinite(self.slope):
+            raise ValueError(f"slope must be finite, got {self.slope!r}")
+        if not (np.isfinite(self.friction) and self.friction >= 0):
+            raise ValueError(f"friction must be >= 0, got {self.friction!r}")
+        self.objective()  # range checks of the gait timing
+        if self.dtype not in ("float32", "float64"):
+            raise ValueError(f"dtype must be float32 or float64, got {self.dtype!r}")
+        anneal.AnnealConfig(  # range checks of the annealing hyperparameters
+            population=self.population,
+            r0=self.r0,
+            cooling=self.cooling,
+            neighbour_scale=self.neighbour_scale,
+            temperature0=self.temperature0,
+            temperature_cooling=self.temperature_cooling,
+        )
+
+    def objective(self) -> ObjectiveConfig:
+        """The objective: ``n_cycles`` march/pause cycles with this run's timing."""
+        return ObjectiveConfig(gait=GaitConfig(march_time=self.march_time, max_pause=self.max_pause), n_cycles=self.n_cycles)
+
+    def anneal_config(self) -> anneal.AnnealConfig:
+        return anneal.AnnealConfig(
+            population=self.population,
+            r0=self.r0,
+            cooling=self.cooling,
+            neighbour_scale=self.neighbour_scale,
+            temperature0=self.temperature0,
+            temperature_cooling=self.temperature_cooling,
+        )
+
+    def digest(self) -> str:
+        return hashlib.sha256(json.dumps(dataclasses.asdict(self), sort_keys=True).encode()).hexdigest()[:16]
+
+    @classmethod
+    def from_json(cls, path) -> TrainConfig:
+        path = pathlib.Path(path)
+        if not path.exists():
+            raise FileNotFoundError(f"no config.json in run folder {path.parent}")
+        try:
+            d = json.loads(path.read_text())
+        except json.JSONDecodeError as e:
+            raise ValueError(f"{path}: corrupt config.json ({e})") from None
+        known = {f.name for f in dataclasses.fields(cls)}
+        if not isinstance(d, dict) or set(d) - known:
+            raise ValueError(f"{path}: not a snakejax TrainConfig (unknown fields {sorted(set(d) - known)})")
+        return cls(**d)
+
+
+class Trainer:
+    """Runs annealing on the worm, one jitted ask/tell per iteration, with checkpoints."""
+
+    def __init__(self, config: TrainConfig, spec: WormSpec | None = None):
+        self.config = config
+        self.spec = WormSpec() if spec is None else spec
+        self.layout = ControllerLayout(n_muscles=self.spec.n_muscles, n_nodes=config.n_nodes)
+        self.objective = config.objective()
+        self.n_steps = horizon_steps(self.objective, config.dt)
+        lo, hi = self.layout.bounds()
+        f = jnp.dtype(config.dtype)
+        self.strategy = STRATEGIES[config.strategy](jnp.asarray(lo, f), jnp.asarray(hi, f))
+        self.acfg = jax.tree_util.tree_map(
+            lambda x: x.astype(f) if eqx_is_float(x) else x, config.anneal_config()
+        )
+        self.key = jax.random.PRNGKey(config.seed)
+        self._ask = jax.jit(lambda k, st: self.strategy.ask(k, st, self.acfg))
+        self._tell = jax.jit(lambda k, st, pop, s, v: self.strategy.tell(k, st, pop, s, v, self.acfg))
+
+    def init_state(self) -> anneal.AnnealState:
+        return self.strategy.init(anneal.init_key(self.key), self.acfg)
+
+    def evaluate(self, population: np.ndarray):
+        out = evaluate(
+            np.clip(np.asarray(population, np.float64), *self.layout.bounds()),
+            spec=self.spec,
+            slope=self.config.slope,
+            friction=self.config.friction,
+            dt=self.config.dt,
+            config=self.objective,
+            layout=self.layout,
+            dtype=self.config.dtype,
+            n_steps=self.n_steps,
+        )
+        return out
+
+    def iterate(self, state: anneal.AnnealState):
+        """One iteration: returns (new state, history row without wall time)."""
+        k_ask, k_tell = anneal.iteration_keys(self.key, state.iteration)
+        pop = self._ask(k_ask, state)
+        out = self.evaluate(np.asarray(pop))
+        valid = np.asarray(out.valid)
+        scores = np.where(valid, np.asarray(out.score), np.nan)
+        f = pop.dtype
+        new = self._tell(k_tell, state, pop, jnp.asarray(scores, f), jnp.asarray(valid))
+        ok = np.isfinite(scores)
+        row = dict(
+            iteration=int(new.iteration),
+            best_speed=float(new.best_score),
+            population_mean=float(np.mean(scores[ok])) if ok.any() else float("nan"),
+            population_std=float(np.std(scores[ok])) if ok.any() else float("nan"),
+            valid_fraction=float(ok.mean()),
+            r=float(new.r),
+            temperature=float(new.temperature),
+            evaluations=int(new.evaluations),
+            sim_steps=int(new.evaluations) * self.n_steps,
+        )
+        return new, row
+
+
+def eqx_is_float(x) -> bool:
+    return hasattr(x, "dtype") and jnp.issubdtype(x.dtype, jnp.floating)
+
+
+# -- checkpoints -------------------------------------------------------------------------
+
+
+def save_checkpoint(path: pathlib.Path, config: TrainConfig, state: anneal.AnnealState, history: list[dict]):
+    arrays = {f"state_{k}": np.asarray(getattr(state, k)) for k in anneal.AnnealState.__dataclass_fields__}
+    for k in HISTORY_FIELDS:
+        arrays[f"history_{k}"] = np.asarray([row[k] for row in history], dtype=np.float64)
+    arrays["version"] = np.asarray(CHECKPOINT_VERSION)
+    arrays["digest"] = np.asarray(config.digest())
+    tmp = path.with_suffix(".tmp.npz")
+    with open(tmp, "wb") as fh:
+        np.savez(fh, **arrays)
+        fh.flush()
+        os.fsync(fh.fileno())
+    os.replace(tmp, path)
+
+
+def load_checkpoint(path: pathlib.Path, config: TrainConfig, template: anneal.AnnealState):
+    """Read a checkpoint back, checking it belongs to ``config`` and has the right shapes."""
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            data = {k: z[k] for k in z.files}
+    except FileNotFoundError:
+        raise
+    except Exception as e:  # zipfile / format errors
+        raise ValueError(f"{path}: corrupt checkpoint ({type(e).__name__}: {e})") from None
+    if int(data.get("version", -1)) != CHECKPOINT_VERSION:
+        raise ValueError(f"{path}: unsupported checkpoint version {data.get('version')}")
+    if str(data.get("digest")) != config.digest():
+        raise ValueError(f"{path}: checkpoint does not match this run's config.json (different settings)")
+    fields = {}
+    for k in anneal.AnnealState.__dataclass_fields__:
+        ref = getattr(template, k)
+        arr = data.get(f"state_{k}")
+        if arr is None or arr.shape != ref.shape:
+            raise ValueError(f"{path}: checkpoint field {k} missing or of wrong shape")
+        fields[k] = jnp.asarray(arr, ref.dtype)
+    state = anneal.AnnealState(**fields)
+    n = int(state.iteration)
+    history = []
+    for i in range(n):
+        row = {}
+        for k in HISTORY_FIELDS:
+            col = data.get(f"history_{k}")
+            if col is None or col.shape != (n,):
+                raise ValueError(f"{path}: checkpoint history column {k} missing or inconsistent")
+            v = float(col[i])
+            row[k] = int(v) if k in ("iteration", "evaluations", "sim_steps") else v
+        history.append(row)
+    return state, history
+
+
+def write_history(path: pathlib.Path, history: list[dict]):
+    with open(path, "w", newline="") as fh:
+        w = csv.DictWriter(fh, fieldnames=HISTORY_FIELDS)
+        w.writeheader()
+        w.writerows(history)
+
+
+# -- the run -----------------------------------------------------------------------------
+
+
+class _Progress:
+    def __init__(self, total: int, enabled: bool = True):
+        self.total, self.enabled = total, enabled
+        self.tty = sys.stderr.isatty()
+
+    def update(self, row: dict, evals_per_s: float):
+        if not self.enabled:
+            return
+        i = row["iteration"]
+        width = 24
+        done = int(width * i / self.total)
+        bar = "#" * done + "-" * (width - done)
+        msg = (
+            f"[{bar}] iter {i}/{self.total}  best {row['best_speed']:.4f} units/s  "
+            f"{evals_per_s:.1f} evals/s"
+        )
+        print(("\r" if self.tty else "") + msg, end="" if self.tty else "\n", file=sys.stderr, flush=True)
+
+    def close(self):
+        if self.enabled and self.tty:
+            print(file=sys.stderr)
+
+
+def train(config: TrainConfig, out, resume: bool = False, progress: bool = True, figures: bool = True) -> dict:
+    """Run (or resume) training into the folder ``out``; returns the summary dict."""
+    out = pathlib.Path(out)
+    ckpt = out / "checkpoint.npz"
+    if resume:
+        if not out.is_dir():
+            raise FileNotFoundError(f"run folder {out} does not exist")
+        config = TrainConfig.from_json(out / "config.json")
+    elif ckpt.exists():
+        raise ValueError(f"{out} already holds a run; use --resume {out} or choose another --out")
+    out.mkdir(parents=True, exist_ok=True)
+    if not resume:
+        (out / "config.json").write_text(json.dumps(dataclasses.asdict(config), indent=2) + "\n")
+    trainer = Trainer(config)
+    state = trainer.init_state()
+    history: list[dict] = []
+    if resume and ckpt.exists():
+        state, history = load_checkpoint(ckpt, config, state)
+    bar = _Progress(config.iterations, progress)
+    t_prev = history[-1]["wall_time"] if history else 0.0
+    while int(state.iteration) < config.iterations:
+        t0 = time.perf_counter()
+        state, row = trainer.iterate(state)
+        elapsed = time.perf_counter() - t0
+        row["wall_time"] = t_prev + elapsed
+        t_prev = row["wall_time"]
+        history.append(row)
+        save_checkpoint(ckpt, config, state, history)
+        write_history(out / "history.csv", history)
+        bar.update(row, config.population / max(elapsed, 1e-9))
+    bar.close()
+    write_history(out / "history.csv", history)
+    best = np.asarray(state.best_params, np.float64)
+    best = np.clip(best, *trainer.layout.bounds())
+    save_controller(out / "best_controller.json", best, trainer.layout, trainer.spec, name=f"train-seed{config.seed}")
+    summary = dict(
+        run_dir=str(out),
+        best_speed=float(state.best_score),
+        best_body_lengths_per_s=float(state.best_score) / trainer.spec.length,
+        best_controller=str(out / "best_controller.json"),
+        iterations=int(state.iteration),
+        evaluations=int(state.evaluations),
+        sim_steps=int(state.evaluations) * trainer.n_steps,
+        wall_time=t_prev,
+        config=dataclasses.asdict(config),
+    )
+    if figures:
+        from . import figures as fig
+
+        fig.learning_curve(history, out / "learning_curve.png")
+        fig.control_functions(best, trainer.layout, out / "controls.png")
+        fig.gait_artifacts(best, trainer.layout, trainer.spec, trainer.objective, config, out)
+    (out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
+    return summary
+
+
+def add_arguments(p):
+    d = TrainConfig()
+    p.add_argument("--population", type=int, default=d.population, help=f"candidates per iteration (default {d.population})")
+    p.add_argument("--iterations", type=int, default=d.iterations, help=f"iterations (default {d.iterations})")
+    p.add_argument("--seed", type=int, default=d.seed)
+    p.add_argument("--out", default=None, help="run folder (default runs/train-seed<S>)")
+    p.add_argument("--slope", type=float, default=d.slope, help="terrain slope ratio")
+    p.add_argument("--friction", type=float, default=d.friction)
+    p.add_argument("--dt", type=float, default=d.dt)
+    p.add_argument("--strategy", choices=sorted(STRATEGIES), default=d.strategy)
+    p.add_argument("--neighbour-scale", type=float, default=d.neighbour_scale)
+    p.add_argument("--cooling", type=float, default=d.cooling)
+    p.add_argument("--march-time", type=float, default=d.march_time, help="march duration per cycle (s)")
+    p.add_argument("--max-pause", type=float, default=d.max_pause, help="longest pause per cycle (s)")
+    p.add_argument("--cycles", type=int, default=d.n_cycles, help="march/pause cycles averaged (original: 3)")
+    p.add_argument("--dtype", choices=["float32", "float64"], default=d.dtype)
+    p.add_argument("--resume", metavar="RUN", default=None, help="continue an interrupted run folder")
+    p.add_argument("--no-figures", action="store_true", help="skip figures and the GIF")
+    p.add_argument("--json", action="store_true", help="print a final JSON object")
+
+
+def run(args) -> int:
+    if args.dtype == "float64" or (args.resume and _resume_dtype(args.resume) == "float64"):
+        jax.config.update("jax_enable_x64", True)
+    if args.resume:
+        out = pathlib.Path(args.resume)
+        config = None
+    else:
+        config = TrainConfig(
+            strategy=args.strategy,
+            population=args.population,
+            iterations=args.iterations,
+            seed=args.seed,
+            slope=args.slope,
+            friction=args.friction,
+            dt=args.dt,
+            neighbour_scale=args.neighbour_scale,
+            cooling=args.cooling,
+            march_time=args.march_time,
+            max_pause=args.max_pause,
+            n_cycles=args.cycles,
+            dtype=args.dtype,
+        )
+        out = pathlib.Path(args.out or f"runs/train-seed{args.seed}")
+    summary = train(config or TrainConfig(), out, resume=bool(args.resume), progress=not args.json, figures=not args.no_figures)
+    if args.json:
+        print(json.dumps({k: v for k, v in summary.items() if k != "config"}))
+    else:
+        print(f"run folder: {summary['run_dir']}")
+        print(f"best speed: {summary['best_speed']:.4f} length units/s ({summary['best_body_lengths_per_s']:.4f} body lengths/s)")
+    return 0
+
+
+def _resume_dtype(run_dir) -> str | None:
+    try:
+        return json.loads((pathlib.Path(run_dir) / "config.json").read_text()).get("dtype")
+    except Exception:
+        return None
