@@ -26,8 +26,9 @@ from .state import State, check_state
 
 METHODS = ("semi_implicit", "rk4")
 
-#: Default time step (s), chosen by ``experiments/contact_study.py`` for the default contact
-#: constants: stable, < 1% penetration, and converged in dt (see README).
+#: Default time step (s), chosen by ``experiments/contact_study.py`` with the default contact
+#: constants: stable with a 2× margin, < 1% rest penetration, and a gait's 1-s path within 5%
+#: of dt = 0.25 ms.  Longer horizons are chaotic at any dt (README, "Chaos").
 DEFAULT_DT = 2e-3
 
 
@@ -162,6 +163,8 @@ class Trajectory(eqx.Module):
             exceeded ``system.blowup_speed``.  Such a run must not be scored.
         blowup_time: () time of the first bad step (inf if none).
         max_depth: () deepest contact penetration seen (length units).
+        carry: the torque program's final carry (see :class:`Policy`), e.g. the march/pause
+            clock and whatever a monitoring policy accumulated.
     """
 
     states: State
@@ -169,6 +172,7 @@ class Trajectory(eqx.Module):
     blew_up: Bool[Array, ""]
     blowup_time: Float[Array, ""]
     max_depth: Float[Array, ""]
+    carry: object
 
     def raise_if_blew_up(self):
         """Raise ``FloatingPointError`` if (any member of a batch of) this run blew up."""
@@ -214,6 +218,8 @@ def simulate(
 
     A step that produces a non-finite state or a runaway velocity is rejected: the state
     freezes at the last good one and ``blew_up`` is set, so nothing downstream scores it.
+    A *bounded* instability (e.g. contact "buzz" with a too-stiff spring at a large dt) is
+    not caught by this test; ``experiments/contact_study.py`` maps where it happens.
     """
     if not isinstance(n_steps, (int, np.integer)) or n_steps <= 0:
         raise ValueError(f"n_steps must be a positive integer, got {n_steps!r}")
@@ -246,6 +252,6 @@ def simulate(
 
     f = system.dtype
     init = (state, policy.init(state), jnp.array(False), jnp.array(jnp.inf, f), jnp.zeros((), f))
-    (final, _, bad, t_bad, depth), states = jax.lax.scan(block, init, None, length=n_steps // stride)
-    return Trajectory(states=states, final=final, blew_up=bad, blowup_time=t_bad, max_depth=depth)
+    (final, carry, bad, t_bad, depth), states = jax.lax.scan(block, init, None, length=n_steps // stride)
+    return Trajectory(states=states, final=final, blew_up=bad, blowup_time=t_bad, max_depth=depth, carry=carry)
 

@@ -34,11 +34,16 @@ class ContactParams(eqx.Module):
       clipped, the anchor slides along so the spring stays at the cone.  It has true static
       friction (no creep on a slope below atan μ) and is stable at the normal spring's dt.
     * ``"velocity"``: ``f_t = −μ f_n v_t / sqrt(|v_t|² + ε²)`` with ``ε = velocity_eps``, smooth
-      in the state (kinder to gradients) but it creeps at ≈ε·tanθ on slopes and its stiffness
-      μ f_n / ε limits the stable dt.
+      in the state (kinder to gradients) but it creeps on a slope s at ε·s/sqrt(1 − s²) (for
+      μ = 1), and its stiffness μ f_n / ε limits the stable dt: below ε ≈ 3–9 dt the creep
+      hits a dt-dependent floor (≈0.01 side/s at dt = 2 ms).
 
-    Defaults come from ``experiments/contact_study.py`` (penetration, stability and dt
-    convergence); see README.
+    Defaults (k = 5e3 per point, c = 35.4 = 0.5·sqrt(k·m) for a unit cube on four corner
+    springs, tangential spring = normal spring) come from ``experiments/contact_study.py``:
+    the stiffest k that, at dt = 2 ms, keeps rest penetration < 1% of the side, settles,
+    never creeps on a slope below atan μ, follows a 1-s gait path within 5% of dt = 0.25 ms,
+    and is still stable at twice that dt.  Dynamic penetration under strong gaits is larger
+    (≈6% of the side for a 25-unit travelling wave).
     """
 
     stiffness: Float[Array, ""]
@@ -51,8 +56,8 @@ class ContactParams(eqx.Module):
 
     def __init__(
         self,
-        stiffness=1.0e4,
-        damping=50.0,
+        stiffness=5.0e3,
+        damping=35.4,
         friction=1.0,
         tangential_stiffness=None,
         tangential_damping=None,
