@@ -12,10 +12,23 @@ Read top-down:
 * :mod:`snakejax.dynamics` — articulated-body forward dynamics.
 * :mod:`snakejax.integrate` — :func:`step`, :func:`simulate` and torque programs.
 * :mod:`snakejax.quantities` — centre of mass, energy, momentum.
+* :mod:`snakejax.controller` — the tent-basis muscle controller, its flat parameter layout
+  and the ``lee2009`` preset.
+* :mod:`snakejax.gait` — the march/pause gait policy and its pause controllers.
+* :mod:`snakejax.objective` — the original's objective (forward speed, zero if fallen) and
+  its smooth surrogate.
+* :mod:`snakejax.evaluate` — batched, cached evaluation of many controllers.
+* :mod:`snakejax.controller_io` — controller JSON files.
+* :mod:`snakejax.evaluate_cli` — the ``snakejax evaluate`` command.
 """
 
+from .controller import ControllerLayout, TentController, lee2009, tent_basis
+from .controller_io import SavedController, load_controller, resolve_controller, save_controller
+from .evaluate import evaluate
+from .gait import GaitConfig, MarchPause
 from .integrate import DEFAULT_DT, Policy, TimeFunction, TorqueArray, Trajectory, simulate, step
 from .model import ContactParams, System, make_system
+from .objective import ObjectiveConfig, Outcome, horizon_steps, rollout
 from .quantities import center_of_mass, kinetic_energy, momentum, potential_energy, total_energy
 from .spec import WormSpec
 from .state import State, check_state, initial_state
@@ -26,10 +39,17 @@ __version__ = "0.1.0"
 __all__ = [
     "DEFAULT_DT",
     "ContactParams",
+    "ControllerLayout",
+    "GaitConfig",
+    "MarchPause",
+    "ObjectiveConfig",
+    "Outcome",
     "Plane",
     "Policy",
+    "SavedController",
     "State",
     "System",
+    "TentController",
     "Terrain",
     "TimeFunction",
     "TorqueArray",
@@ -37,12 +57,20 @@ __all__ = [
     "WormSpec",
     "center_of_mass",
     "check_state",
+    "evaluate",
+    "horizon_steps",
     "initial_state",
     "kinetic_energy",
+    "lee2009",
+    "load_controller",
     "make_system",
     "momentum",
     "potential_energy",
+    "resolve_controller",
+    "rollout",
+    "save_controller",
     "simulate",
     "step",
+    "tent_basis",
     "total_energy",
 ]

@@ -13,6 +13,9 @@ import sys
 
 COMMANDS = {
     "demo": ("snakejax.demo", "simulate a travelling-wave gait and write a side-view figure and a GIF"),
+    "evaluate": ("snakejax.evaluate_cli", "score a controller (preset or JSON file) with the original's objective"),
+    "train": ("snakejax.train", "learn a gait with batched simulated annealing (the main job)"),
+    "animate": ("snakejax.animate", "render the gait GIF of a controller (preset or JSON file)"),
 }
 
 

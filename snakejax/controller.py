@@ -64,12 +64,16 @@ def tent_basis(phase: Float[ArrayLike, ""], n_nodes: int) -> Float[Array, " N"]:
     sum to one (partition of unity), so ``values @ tent_basis(s)`` interpolates ``values``
     linearly and periodically.
 
+    For N = 1 the single tent overlaps itself and the periodic sum is the constant 1.
+
     Returns:
         (N,) basis values in [0, 1].
     """
     if not isinstance(n_nodes, (int, np.integer)) or n_nodes < 1:
         raise ValueError(f"tent_basis: n_nodes must be a positive integer, got {n_nodes!r}")
     phase = jnp.asarray(phase)
+    if n_nodes == 1:
+        return jnp.ones((1,), jnp.result_type(phase, float))
     nodes = jnp.arange(n_nodes, dtype=phase.dtype) / n_nodes
     d = jnp.mod(phase - nodes + 0.5, 1.0) - 0.5
     return jnp.maximum(0.0, 1.0 - n_nodes * jnp.abs(d))
@@ -117,7 +121,9 @@ class ControllerLayout:
             v = getattr(self, name)
             if not isinstance(v, (int, np.integer)) or v < 1:
                 raise ValueError(f"ControllerLayout.{name} must be a positive integer, got {v!r}")
-        if not (math.isfinite(self.period_min) and math.isfinite(self.period_max) and 0 < self.period_min < self.period_max):
+        if not (
+            math.isfinite(self.period_min) and math.isfinite(self.period_max) and 0 < self.period_min < self.period_max
+        ):
             raise ValueError(
                 f"ControllerLayout period bounds must satisfy 0 < period_min < period_max, "
                 f"got [{self.period_min!r}, {self.period_max!r}]"
@@ -221,7 +227,11 @@ class ControllerLayout:
         lo, hi = self.bounds()
         dtype = jnp.result_type(float) if dtype is None else dtype
         return jax.random.uniform(
-            key, tuple(shape) + (self.n_params,), dtype=dtype, minval=jnp.asarray(lo, dtype), maxval=jnp.asarray(hi, dtype)
+            key,
+            tuple(shape) + (self.n_params,),
+            dtype=dtype,
+            minval=jnp.asarray(lo, dtype),
+            maxval=jnp.asarray(hi, dtype),
         )
 
 

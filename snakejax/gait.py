@@ -10,7 +10,7 @@ Pause controllers (``GaitConfig.pause``), both bounded by ``pause_torque`` per j
   ``τ_j = −pause_torque·sign(q_j)``, while joint j is bent by more than ``straight_tol``,
   zero otherwise.
 * ``"pd"`` — a smooth PD law saturated by a tanh within the same limit,
-  ``τ_j = −pause_torque·tanh((kp·q_j + kd·q̇_j) / pause_torque)`` (|τ_j| < pause_torque).
+  ``τ_j = −pause_torque·tanh((kp·q_j + kd·q̇_j) / pause_torque)`` (|τ_j| ≤ pause_torque).
 
 Switching (``GaitConfig.switching``):
 
@@ -25,14 +25,18 @@ Switching (``GaitConfig.switching``):
   switch; the constant-torque pause uses ``tanh(q/straight_tol)`` instead of the sign.
   The whole rollout is then as smooth in the controller parameters as the contact model.
 
-Default: ``pause="pd"``, ``switching="hard"``.  Hard switching keeps the original's
-semantics (the pause ends as soon as the worm is straight and still) for the exact
-objective used by annealing.  The PD pause is the default because it settles: in our
-simulator the constant-torque law, with its dead band, overshoots and chatters around zero
-(it applies its full torque until the very edge of the band), so it often reaches
-``max_pause`` without the body being still, while the PD law brings the worm straight and
-still well within the limit (see ``tests/test_gait.py``).  The original's law stays
-available as ``pause="constant"``.
+Default: ``pause="constant"``, ``switching="hard"`` — the original's gait, so the default
+objective is the original's and the ``lee2009`` preset is scored under the kind of pause it
+was learned with.  The PD pause settles more reliably: on 32 controllers (lee2009 plus 31
+random ones; default settings, dt = 2e-3 s, float32) 26 rollouts had at least one pause
+end on the straight-and-still test against 20 with the constant torque, and the measured
+three-cycle window averaged 12.5 s against 14.0 s (at most 15 s); the constant law keeps
+the joints chattering (|q̇| of several rad/s) around its dead band.  Use ``pause="pd"`` for
+reliable straightening, and together with ``switching="smooth"`` for gradients (the
+smooth constant law ``tanh(q/straight_tol)`` is a stiff, undamped high-gain law).  With
+either, a march often leaves joints folded at the ±90° limits with part of the body
+resting on the ground, which 40 torque units cannot always undo within ``max_pause``:
+such a pause ends on the timer.
 """
 
 from __future__ import annotations
@@ -48,7 +52,7 @@ from .controller import TentController
 from .integrate import Policy
 from .state import State
 
-PAUSE_MODES = ("pd", "constant")
+PAUSE_MODES = ("constant", "pd")
 SWITCHING_MODES = ("hard", "smooth")
 
 
@@ -59,8 +63,9 @@ class GaitConfig:
     Attributes:
         march_time: duration of each march (s).
         max_pause: longest pause (s); with ``switching="smooth"`` every pause lasts this long.
-        pause: ``"pd"`` (default) or ``"constant"`` (the original's); see module doc.
-        pause_torque: torque limit of the pause controllers, per joint (torque units).
+        pause: ``"constant"`` (the original's, default) or ``"pd"``; see module doc.
+        pause_torque: torque limit of the pause controllers, per joint (torque units); the
+            default 40 = A/2 is the largest torque a muscle can produce while marching.
         kp: PD stiffness (torque/rad).
         kd: PD damping (torque·s/rad).
         straight_tol: a joint counts as straight when ``|q| < straight_tol`` (rad).
@@ -71,10 +76,10 @@ class GaitConfig:
 
     march_time: float = 3.0
     max_pause: float = 2.0
-    pause: str = "pd"
-    pause_torque: float = 20.0
+    pause: str = "constant"
+    pause_torque: float = 40.0
     kp: float = 100.0
-    kd: float = 10.0
+    kd: float = 20.0
     straight_tol: float = 0.05
     still_tol: float = 0.2
     switching: str = "hard"
@@ -121,7 +126,7 @@ def constant_pause_torque(q: Float[Array, " nj"], torque, tol, smooth: bool = Fa
 
 
 def pd_pause_torque(q: Float[Array, " nj"], qd: Float[Array, " nj"], torque, kp, kd) -> Float[Array, " nj"]:
-    """Saturated PD toward q = 0: ``−torque·tanh((kp·q + kd·q̇)/torque)``, |τ| < torque."""
+    """Saturated PD toward q = 0: ``−torque·tanh((kp·q + kd·q̇)/torque)``, |τ| ≤ torque."""
     return -torque * jnp.tanh((kp * q + kd * qd) / torque)
 
 

@@ -1,0 +1,85 @@
+"""Time :func:`snakejax.evaluate.evaluate` on a batch of random controllers, and score lee2009.
+
+    python experiments/evaluate_benchmark.py [--batch 256] [--chunk 16] [--dt 2e-3] [--x64]
+
+Prints one JSON object: the compile time of the chunk function (ahead-of-time
+``lower().compile()``), the wall time of a first and a second :func:`evaluate` call (each on
+a fresh random batch; the second reuses the compiled function), the per-worm-step cost and a
+summary of the scores.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+
+
+def main() -> None:
+    p = argparse.ArgumentParser()
+    p.add_argument("--batch", type=int, default=256)
+    p.add_argument("--chunk", type=int, default=None, help="default: snakejax.evaluate.DEFAULT_CHUNK")
+    p.add_argument("--dt", type=float, default=None, help="default: snakejax.evaluate.DEFAULT_DT")
+    p.add_argument("--slope", type=float, default=0.0)
+    p.add_argument("--x64", action="store_true")
+    args = p.parse_args()
+
+    import jax
+
+    if args.x64:
+        jax.config.update("jax_enable_x64", True)
+    import jax.numpy as jnp
+    import numpy as np
+
+    from snakejax.controller import ControllerLayout
+    from snakejax.evaluate import DEFAULT_CHUNK, DEFAULT_DT, compiled_evaluator, evaluate
+    from snakejax.model import ContactParams
+    from snakejax.objective import ObjectiveConfig, horizon_steps
+    from snakejax.spec import WormSpec
+
+    dt = DEFAULT_DT if args.dt is None else args.dt
+    chunk = DEFAULT_CHUNK if args.chunk is None else args.chunk
+    layout = ControllerLayout()
+    k1, k2 = jax.random.split(jax.random.PRNGKey(0))
+    batches = [np.asarray(layout.sample(k, (args.batch,))) for k in (k1, k2)]
+    n_steps = horizon_steps(ObjectiveConfig(), dt)
+    f = jnp.result_type(float)
+    fn = compiled_evaluator(WormSpec(), layout, ObjectiveConfig(), n_steps, jnp.dtype(f).name)
+    t0 = time.perf_counter()
+    fn.lower(jnp.asarray(batches[0][:chunk], f), jnp.asarray(0.0, f), ContactParams(), jnp.asarray(dt, f)).compile()
+    compile_s = time.perf_counter() - t0
+    times, outs = [], []
+    for th in batches:
+        t0 = time.perf_counter()
+        out = jax.block_until_ready(evaluate(th, dt=dt, slope=args.slope, chunk_size=chunk))
+        times.append(time.perf_counter() - t0)
+        outs.append(out)
+    out = outs[1]
+    valid = np.asarray(out.valid)
+    score = np.asarray(out.score)
+    print(
+        json.dumps(
+            {
+                "batch": args.batch,
+                "chunk_size": chunk,
+                "dt": dt,
+                "n_steps": n_steps,
+                "dtype": str(out.score.dtype),
+                "devices": [str(d) for d in jax.devices()],
+                "compile_s": round(compile_s, 2),
+                "first_call_s": round(times[0], 2),
+                "second_call_s": round(times[1], 2),
+                "us_per_worm_step": round(1e6 * times[1] / (args.batch * n_steps), 2),
+                "blew_up": int(np.sum(np.asarray(out.blew_up))),
+                "fell": int(np.sum(np.asarray(out.fell))),
+                "valid": int(np.sum(valid)),
+                "score_max": float(score.max()),
+                "score_median": float(np.median(score)),
+                "best_body_lengths_per_s": float(np.nanmax(np.asarray(out.body_lengths_per_s))),
+            }
+        )
+    )
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,219 @@
+"""Controller files: JSON holding a flat parameter vector, its layout and the worm it was learned for.
+
+Format (``"format": "snakejax.controller"``, ``"version": 1``)::
+
+    {
+      "format": "snakejax.controller",
+      "version": 1,
+      "name": "lee2009",                     # optional label
+      "n_nodes": 9,                          # N, tent functions per muscle
+      "n_muscles": 3,
+      "period": 0.736576,                    # s; must equal params[-1]
+      "period_bounds": [0.25, 1.25],         # s
+      "amplitude": 80.0,                     # torque units
+      "params": [w_00, ..., w_28, T],        # n_muscles*N + 1 numbers, layout of snakejax.controller
+      "spec": {"n_segments": 10, ...}        # the WormSpec fields it was learned for
+    }
+
+:func:`load_controller` raises ``FileNotFoundError`` for a missing file and ``ValueError``
+naming the problem for anything else (not JSON, wrong format, missing or inconsistent
+fields, out-of-bounds parameters, an invalid spec).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+import os
+
+import numpy as np
+
+from .controller import PRESETS, ControllerLayout
+from .spec import WormSpec
+
+FORMAT = "snakejax.controller"
+VERSION = 1
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class SavedController:
+    """A controller with everything needed to evaluate it.
+
+    Attributes:
+        params: (n_params,) float64 flat vector.
+        layout: its :class:`~snakejax.controller.ControllerLayout`.
+        spec: the :class:`~snakejax.spec.WormSpec` it was learned for.
+        name: a label (preset name or file stem).
+    """
+
+    params: np.ndarray
+    layout: ControllerLayout
+    spec: WormSpec
+    name: str = ""
+
+    @property
+    def period(self) -> float:
+        return float(self.params[-1])
+
+
+def spec_to_dict(spec: WormSpec) -> dict:
+    """JSON-ready dict of a :class:`WormSpec` (tuples become lists)."""
+    d = dataclasses.asdict(spec)
+    return {k: ([list(r) for r in v] if isinstance(v, tuple) else v) for k, v in d.items()}
+
+
+def spec_from_dict(d) -> WormSpec:
+    """Inverse of :func:`spec_to_dict`; unknown keys or invalid values raise ``ValueError``."""
+    if not isinstance(d, dict):
+        raise ValueError(f"'spec' must be an object, got {type(d).__name__}")
+    known = {f.name for f in dataclasses.fields(WormSpec)}
+    unknown = sorted(set(d) - known)
+    if unknown:
+        raise ValueError(f"'spec' has unknown fields {unknown}; known: {sorted(known)}")
+    kw = {}
+    for k, v in d.items():
+        if k in ("joint_axes", "muscle_map") and v is not None:
+            try:
+                v = tuple(tuple(float(c) for c in row) for row in v)
+            except (TypeError, ValueError) as e:
+                raise ValueError(f"'spec.{k}' must be a list of lists of numbers: {e}") from None
+        kw[k] = v
+    try:
+        return WormSpec(**kw)
+    except TypeError as e:
+        raise ValueError(f"invalid 'spec': {e}") from None
+
+
+def controller_to_dict(
+    params, layout: ControllerLayout | None = None, spec: WormSpec | None = None, name: str = ""
+) -> dict:
+    """The JSON object for ``params`` (validated against ``layout``)."""
+    spec = WormSpec() if spec is None else spec
+    layout = ControllerLayout(n_muscles=spec.n_muscles) if layout is None else layout
+    if layout.n_muscles != spec.n_muscles:
+        raise ValueError(f"layout has {layout.n_muscles} muscles but the spec has {spec.n_muscles}")
+    theta = layout.validate(params)
+    if theta.ndim != 1:
+        raise ValueError(f"a controller file holds one vector of shape ({layout.n_params},), got {theta.shape}")
+    return {
+        "format": FORMAT,
+        "version": VERSION,
+        "name": name,
+        "n_nodes": layout.n_nodes,
+        "n_muscles": layout.n_muscles,
+        "period": float(theta[-1]),
+        "period_bounds": [layout.period_min, layout.period_max],
+        "amplitude": layout.amplitude,
+        "params": [float(x) for x in theta],
+        "spec": spec_to_dict(spec),
+    }
+
+
+def save_controller(
+    path, params, layout: ControllerLayout | None = None, spec: WormSpec | None = None, name: str = ""
+) -> None:
+    """Write ``params`` (validated) with its layout and spec to ``path`` as JSON."""
+    d = controller_to_dict(params, layout, spec, name)
+    with open(path, "w") as fh:
+        json.dump(d, fh, indent=2)
+        fh.write("\n")
+
+
+def _number(d: dict, key: str, where: str) -> float:
+    if key not in d:
+        raise ValueError(f"{where}: missing field {key!r}")
+    v = d[key]
+    if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
+        raise ValueError(f"{where}: field {key!r} must be a finite number, got {v!r}")
+    return float(v)
+
+
+def _integer(d: dict, key: str, where: str) -> int:
+    if key not in d:
+        raise ValueError(f"{where}: missing field {key!r}")
+    v = d[key]
+    if isinstance(v, bool) or not isinstance(v, int) or v < 1:
+        raise ValueError(f"{where}: field {key!r} must be a positive integer, got {v!r}")
+    return v
+
+
+def controller_from_dict(d, where: str = "controller") -> SavedController:
+    """Parse and check a controller JSON object (see module doc)."""
+    if not isinstance(d, dict):
+        raise ValueError(f"{where}: expected a JSON object, got {type(d).__name__}")
+    if d.get("format") != FORMAT:
+        raise ValueError(
+            f"{where}: not a snakejax controller file ('format' must be {FORMAT!r}, got {d.get('format')!r})"
+        )
+    if d.get("version") != VERSION:
+        raise ValueError(f"{where}: unsupported version {d.get('version')!r} (this snakejax reads version {VERSION})")
+    n_nodes = _integer(d, "n_nodes", where)
+    n_muscles = _integer(d, "n_muscles", where)
+    period = _number(d, "period", where)
+    bounds = d.get("period_bounds", [ControllerLayout.period_min, ControllerLayout.period_max])
+    if not (isinstance(bounds, list) and len(bounds) == 2):
+        raise ValueError(f"{where}: 'period_bounds' must be a list [min, max], got {bounds!r}")
+    amplitude = _number(d, "amplitude", where) if "amplitude" in d else ControllerLayout.amplitude
+    try:
+        layout = ControllerLayout(
+            n_muscles=n_muscles,
+            n_nodes=n_nodes,
+            period_min=float(bounds[0]),
+            period_max=float(bounds[1]),
+            amplitude=amplitude,
+        )
+    except (TypeError, ValueError) as e:
+        raise ValueError(f"{where}: {e}") from None
+    spec = spec_from_dict(d["spec"]) if "spec" in d else WormSpec()
+    if spec.n_muscles != n_muscles:
+        raise ValueError(f"{where}: 'n_muscles' = {n_muscles} but the spec has {spec.n_muscles} muscles")
+    params = d.get("params")
+    if not isinstance(params, list):
+        raise ValueError(f"{where}: 'params' must be a list of {layout.n_params} numbers")
+    if len(params) != layout.n_params:
+        raise ValueError(
+            f"{where}: 'params' has {len(params)} numbers, expected n_muscles*n_nodes + 1 = {layout.n_params}"
+        )
+    if any(isinstance(x, bool) or not isinstance(x, (int, float)) for x in params):
+        raise ValueError(f"{where}: 'params' must hold only numbers")
+    try:
+        theta = layout.validate(np.asarray(params, dtype=float))
+    except ValueError as e:
+        raise ValueError(f"{where}: {e}") from None
+    if not math.isclose(theta[-1], period, rel_tol=1e-9, abs_tol=1e-12):
+        raise ValueError(f"{where}: 'period' = {period!r} disagrees with the last parameter {theta[-1]!r}")
+    return SavedController(params=theta, layout=layout, spec=spec, name=str(d.get("name", "")))
+
+
+def load_controller(path) -> SavedController:
+    """Read a controller file (see module doc for the format and errors)."""
+    path = os.fspath(path)
+    if not os.path.isfile(path):
+        raise FileNotFoundError(f"controller file not found: {path}")
+    try:
+        with open(path, encoding="utf-8") as fh:
+            d = json.load(fh)
+    except json.JSONDecodeError as e:
+        raise ValueError(f"{path}: not valid JSON ({e})") from None
+    except UnicodeDecodeError as e:
+        raise ValueError(f"{path}: not a text file ({e})") from None
+    sc = controller_from_dict(d, where=path)
+    if not sc.name:
+        sc = dataclasses.replace(sc, name=os.path.splitext(os.path.basename(path))[0])
+    return sc
+
+
+def resolve_controller(name_or_path: str) -> SavedController:
+    """A preset name (e.g. ``"lee2009"``, for the default spec) or a path to a controller file."""
+    if name_or_path in PRESETS:
+        spec = WormSpec()
+        return SavedController(
+            params=PRESETS[name_or_path](),
+            layout=ControllerLayout(n_muscles=spec.n_muscles),
+            spec=spec,
+            name=name_or_path,
+        )
+    if not name_or_path.endswith(".json") and not os.path.exists(name_or_path):
+        raise ValueError(f"unknown controller {name_or_path!r}: not a preset ({', '.join(PRESETS)}) nor a file")
+    return load_controller(name_or_path)

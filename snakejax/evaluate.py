@@ -1,0 +1,181 @@
+"""Batched evaluation of many controllers: one compiled, vmapped rollout per static config.
+
+:func:`evaluate` scores B flat controller vectors (B, n_params) with
+:func:`snakejax.objective.rollout` and returns an :class:`~snakejax.objective.Outcome` whose
+leaves have shape (B,).  Terrain slope, friction and dt are traced arguments of the compiled
+function (changing them does not recompile); the worm spec, layout, objective config, step
+count and dtype are static and select the cached compiled function
+(:func:`compiled_evaluator`).
+
+Batch-size independence: XLA compiles a vmapped program differently for different batch
+sizes, so the same candidate can differ in the last bits between a batch of 1 and a batch
+of 4.  :func:`evaluate` therefore always runs fixed-size chunks of ``chunk_size``
+candidates through one compiled function (padding the last chunk with copies of the last
+candidate): a candidate's result is bit-for-bit the same whatever the batch size or its
+position in the batch.
+
+For sweeps (vmap over slope, friction or dt as well) use :func:`evaluate_one` or
+:func:`snakejax.objective.rollout` directly under your own ``vmap``.
+"""
+
+from __future__ import annotations
+
+import functools
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jaxtyping import ArrayLike, Float
+
+from . import integrate
+from .controller import ControllerLayout
+from .model import ContactParams, make_system
+from .objective import ObjectiveConfig, Outcome, horizon_steps, rollout
+from .spec import WormSpec
+from .terrain import Plane
+
+DEFAULT_DT: float = integrate.DEFAULT_DT
+"""Default simulation step (s) for evaluation and ``snakejax evaluate`` (2e-3, the
+simulator's default); change it here to change evaluation only."""
+
+DEFAULT_CHUNK = 16
+"""Candidates per compiled call (the last chunk is padded)."""
+
+
+def evaluate_one(
+    theta: Float[ArrayLike, " P"],
+    slope: Float[ArrayLike, ""],
+    contact: ContactParams,
+    dt: Float[ArrayLike, ""],
+    *,
+    spec: WormSpec,
+    layout: ControllerLayout,
+    config: ObjectiveConfig,
+    n_steps: int,
+    dtype,
+) -> Outcome:
+    """Score one candidate on a plane of ``slope`` with ``contact`` (all traceable).
+
+    Builds the :class:`~snakejax.model.System` inside, so ``vmap`` over ``slope``, the
+    contact leaves (e.g. friction) and ``dt`` works; keyword arguments are static.
+    """
+    system = make_system(spec, contact=contact, terrain=Plane(slope), dtype=dtype)
+    return rollout(system, theta, dt, n_steps, layout=layout, config=config)
+
+
+@functools.lru_cache(maxsize=32)
+def compiled_evaluator(spec: WormSpec, layout: ControllerLayout, config: ObjectiveConfig, n_steps: int, dtype: str):
+    """The jitted batched evaluator for one static configuration (cached).
+
+    Returns:
+        ``fn(thetas (C, P), slope, contact, dt) -> Outcome`` with (C,) leaves.
+    """
+    one = functools.partial(
+        evaluate_one, spec=spec, layout=layout, config=config, n_steps=n_steps, dtype=jnp.dtype(dtype)
+    )
+    return jax.jit(jax.vmap(one, in_axes=(0, None, None, None)))
+
+
+def _check_dtype(dtype):
+    f = jnp.dtype(jnp.result_type(float) if dtype is None else dtype)
+    if not jnp.issubdtype(f, jnp.floating):
+        raise ValueError(f"dtype must be a floating dtype, got {f}")
+    if f == jnp.float64 and not jax.config.jax_enable_x64:
+        raise ValueError("dtype float64 needs jax_enable_x64 (jax.config.update('jax_enable_x64', True))")
+    return f
+
+
+def evaluate(
+    params: Float[ArrayLike, "B P"],
+    *,
+    spec: WormSpec | None = None,
+    slope: float = 0.0,
+    friction: float | None = None,
+    dt: float = DEFAULT_DT,
+    config: ObjectiveConfig | None = None,
+    layout: ControllerLayout | None = None,
+    contact: ContactParams | None = None,
+    dtype=None,
+    n_steps: int | None = None,
+    chunk_size: int = DEFAULT_CHUNK,
+    validate: bool = True,
+) -> Outcome:
+    """Score a batch of flat controller vectors.
+
+    Args:
+        params: (B, n_params) or (n_params,) controllers (see :mod:`snakejax.controller`).
+        spec: worm (default :class:`WormSpec`()).
+        slope: plane slope ratio (rise per unit +x); the worm starts lying on it, facing uphill.
+        friction: Coulomb coefficient; overrides ``contact.friction`` when given.
+        dt: simulation step (s).
+        config: objective settings (default :class:`ObjectiveConfig`()).
+        layout: parameter layout (default: N = 9 nodes for ``spec.n_muscles`` muscles).
+        contact: ground-contact constants (default :class:`ContactParams`()).
+        dtype: float dtype of the simulation (default JAX's default float).
+        n_steps: simulated steps (default :func:`~snakejax.objective.horizon_steps`).
+        chunk_size: candidates per compiled call; results never depend on B, but they do
+            (in the last bits) on ``chunk_size``.
+        validate: check ``params`` against the layout's bounds (raise ``ValueError``).
+
+    Returns:
+        :class:`~snakejax.objective.Outcome` with (B,) leaves ((), for a single vector).
+    """
+    spec = WormSpec() if spec is None else spec
+    config = ObjectiveConfig() if config is None else config
+    layout = ControllerLayout(n_muscles=spec.n_muscles) if layout is None else layout
+    if layout.n_muscles != spec.n_muscles:
+        raise ValueError(f"controller layout has {layout.n_muscles} muscles but the worm spec has {spec.n_muscles}")
+    f = _check_dtype(dtype)
+    dt = float(dt)
+    if not (np.isfinite(dt) and dt > 0):
+        raise ValueError(f"dt must be positive and finite, got {dt!r}")
+    for name, v in (("slope", slope), ("friction", friction)):
+        if v is not None and not np.isfinite(v):
+            raise ValueError(f"{name} must be finite, got {v!r}")
+    if friction is not None and friction < 0:
+        raise ValueError(f"friction must be >= 0, got {friction!r}")
+    if not isinstance(chunk_size, (int, np.integer)) or chunk_size < 1:
+        raise ValueError(f"chunk_size must be a positive integer, got {chunk_size!r}")
+    n_steps = horizon_steps(config, dt) if n_steps is None else n_steps
+    if not isinstance(n_steps, (int, np.integer)) or n_steps < 1:
+        raise ValueError(f"n_steps must be a positive integer, got {n_steps!r}")
+    contact = ContactParams() if contact is None else contact
+    if friction is not None:
+        contact = eqx.tree_at(lambda c: c.friction, contact, jnp.asarray(friction, contact.friction.dtype))
+    theta = layout.validate(params) if validate else np.asarray(params)
+    single = theta.ndim == 1
+    theta = np.atleast_2d(theta)
+    if theta.ndim != 2 or theta.shape[1] != layout.n_params:
+        raise ValueError(f"params must have shape (B, {layout.n_params}), got {np.shape(params)}")
+    B = theta.shape[0]
+    if B == 0:
+        raise ValueError("params holds no candidates")
+    fn = compiled_evaluator(spec, layout, config, int(n_steps), f.name)
+    pad = (-B) % chunk_size
+    theta = np.concatenate([theta, np.repeat(theta[-1:], pad, axis=0)]) if pad else theta
+    thetas = jnp.asarray(theta, f)
+    slope_a, dt_a = jnp.asarray(slope, f), jnp.asarray(dt, f)
+    parts = [fn(thetas[i : i + chunk_size], slope_a, contact, dt_a) for i in range(0, thetas.shape[0], chunk_size)]
+    out = jax.tree_util.tree_map(lambda *xs: jnp.concatenate(xs)[:B], *parts)
+    return jax.tree_util.tree_map(lambda x: x[0], out) if single else out
+
+
+def as_records(outcome: Outcome) -> list[dict]:
+    """Plain-Python per-candidate dicts (for JSON / printing); invalid speeds become ``None``."""
+    leaves = {k: np.atleast_1d(np.asarray(getattr(outcome, k))) for k in Outcome.__dataclass_fields__}
+    n = len(leaves["score"])
+    recs = []
+    for i in range(n):
+        r = {}
+        for k, v in leaves.items():
+            x = v[i]
+            if v.dtype == bool:
+                r[k] = bool(x)
+            else:
+                x = float(x)
+                r[k] = x if np.isfinite(x) else None
+        if r["blew_up"]:
+            r["score"] = r["surrogate"] = None
+        recs.append(r)
+    return recs

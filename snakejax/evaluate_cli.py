@@ -1,0 +1,92 @@
+"""``snakejax evaluate``: score one controller with the original's objective.
+
+    snakejax evaluate --controller lee2009|PATH.json [--slope S] [--friction MU] [--dt DT] [--json]
+
+Prints the score and diagnostics; with ``--json``, exactly one JSON object on stdout with
+the keys ``controller, slope, friction, dt, n_steps, score, speed, body_lengths_per_s,
+distance, time, max_roll_deg, fell, blew_up, completed`` (speed in length units/s).  A run
+that blew up prints ``blew_up: true`` with ``score``, ``speed``, ``body_lengths_per_s`` and
+``distance`` as ``null`` and exits with status 1.  Bad input (unknown preset, missing or
+corrupt file, invalid numbers) exits with status 2 and a message on stderr.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+
+import numpy as np
+
+from .evaluate import DEFAULT_DT
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--controller", required=True, help="preset name (lee2009) or path to a controller JSON file")
+    parser.add_argument("--slope", type=float, default=0.0, help="plane slope ratio, rise per unit length (default 0)")
+    parser.add_argument("--friction", type=float, default=None, help="Coulomb friction coefficient (default 1.0)")
+    parser.add_argument("--dt", type=float, default=DEFAULT_DT, help=f"simulation step in s (default {DEFAULT_DT:g})")
+    parser.add_argument("--json", action="store_true", help="print one JSON object instead of text")
+
+
+def run(args: argparse.Namespace) -> int:
+    from .controller_io import resolve_controller
+    from .evaluate import as_records, evaluate
+    from .model import ContactParams
+    from .objective import ObjectiveConfig, horizon_steps
+
+    saved = resolve_controller(args.controller)
+    for name in ("slope", "dt"):
+        v = getattr(args, name)
+        if not math.isfinite(v):
+            raise ValueError(f"--{name} must be finite, got {v!r}")
+    if args.dt <= 0:
+        raise ValueError(f"--dt must be positive, got {args.dt!r}")
+    if args.friction is not None and not (math.isfinite(args.friction) and args.friction >= 0):
+        raise ValueError(f"--friction must be finite and >= 0, got {args.friction!r}")
+    friction = float(ContactParams().friction) if args.friction is None else args.friction
+    config = ObjectiveConfig()
+    outcome = evaluate(
+        saved.params,
+        spec=saved.spec,
+        layout=saved.layout,
+        slope=args.slope,
+        friction=friction,
+        dt=args.dt,
+        config=config,
+    )
+    rec = as_records(outcome)[0]
+    result = {
+        "controller": saved.name,
+        "slope": args.slope,
+        "friction": friction,
+        "dt": args.dt,
+        "n_steps": horizon_steps(config, args.dt),
+        "score": rec["score"],
+        "speed": rec["speed"],
+        "body_lengths_per_s": rec["body_lengths_per_s"],
+        "distance": rec["distance"],
+        "time": rec["time"],
+        "max_roll_deg": None if rec["max_roll"] is None else float(np.degrees(rec["max_roll"])),
+        "fell": rec["fell"],
+        "blew_up": rec["blew_up"],
+        "completed": rec["completed"],
+    }
+    if args.json:
+        print(json.dumps(result))
+    else:
+        print(f"controller {result['controller']}  slope {args.slope:g}  friction {friction:g}  dt {args.dt:g} s")
+        if result["blew_up"]:
+            print(f"BLEW UP at t = {result['time']:.4g} s: not scored (try a smaller --dt)")
+        else:
+            print(
+                f"score               {result['score']:.6g} length/s" + ("  (fell: scored 0)" if result["fell"] else "")
+            )
+            print(f"speed               {result['speed']:.6g} length/s")
+            print(f"body lengths / s    {result['body_lengths_per_s']:.6g}")
+            print(f"distance            {result['distance']:.6g} length")
+            print(f"time                {result['time']:.6g} s")
+            print(f"max roll            {result['max_roll_deg']:.3g} deg  (fell: {result['fell']})")
+            if not result["completed"]:
+                print("warning: the horizon ended before all cycles completed")
+    return 1 if result["blew_up"] else 0

@@ -1,0 +1,274 @@
+"""The original's objective: forward speed over three march/pause cycles, zero if the worm fell.
+
+For one controller, :func:`rollout` runs the march/pause gait (:mod:`snakejax.gait`) from the
+straight worm resting on the terrain until ``n_cycles`` cycles are complete and measures:
+
+* **distance** — advance of the body's centre of mass (all segments, mass-weighted) along
+  the terrain's uphill direction at the start point (``Terrain.uphill``: +x on flat
+  ground, up the slope on a plane), from t = 0 to the end of the last cycle (length units).
+* **time** — the duration of those cycles on the simulation clock ``State.time`` (s); it
+  varies with the pauses under hard switching.
+* **speed** = distance / time (length/s), and **body_lengths_per_s** = speed / body length.
+* **fell** — some segment rolled past ``roll_threshold`` (default 60°) at some step of the
+  measured window.  A segment's roll is the tilt of its hinge axis (local +y) out of the
+  ground plane, ``asin(|y_b · n|)`` with n the terrain normal under it: pitching (the
+  worm's own bending) leaves it at 0, lying on its side gives 90°.
+* **score** — the original's objective: ``speed`` if the run is valid and did not fall, else 0.
+* **surrogate** — :func:`smooth_score`, a smooth stand-in for gradient-based optimizers:
+  ``gate·speed − (1 − gate)·fall_penalty`` where ``gate`` is a sigmoid of the worst roll
+  (in angle, width ``roll_width``) instead of the hard threshold.  With ``fall_penalty = 0``
+  and ``roll_width → 0`` it tends to ``score``.  Use it with
+  ``GaitConfig(pause="pd", switching="smooth")`` for a rollout that is smooth in the
+  parameters.
+
+A rollout that blew up (non-finite state or runaway velocity, see
+:func:`snakejax.integrate.simulate`) during the measured window is **never scored as a
+number**: ``blew_up`` is True, ``score`` and ``surrogate`` are 0 (NaN-free, so population
+statistics stay finite) and ``speed``, ``distance``, ``body_lengths_per_s`` are NaN.  A run
+whose horizon ended before ``n_cycles`` cycles has ``completed = False`` and score 0.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+from jaxtyping import Array, ArrayLike, Bool, Float
+
+from .controller import ControllerLayout
+from .gait import GaitCarry, GaitConfig, MarchPause, pause_torque
+from .integrate import Policy, simulate
+from .kinematics import forward_kinematics
+from .model import System
+from .quantities import center_of_mass
+from .state import State, initial_state
+
+
+@dataclasses.dataclass(frozen=True)
+class ObjectiveConfig:
+    """Static objective settings (hashable; a jit static argument).
+
+    Attributes:
+        gait: the march/pause settings.
+        n_cycles: march/pause cycles averaged over (original: 3).
+        roll_threshold: a segment rolled past this (rad) means the worm fell (default 60°).
+        roll_width: sigmoid width of the surrogate's fall gate, in roll angle (rad).
+        fall_penalty: surrogate value of a fallen worm (length/s, >= 0); 0 matches ``score``.
+    """
+
+    gait: GaitConfig = GaitConfig()
+    n_cycles: int = 3
+    roll_threshold: float = math.radians(60.0)
+    roll_width: float = math.radians(5.0)
+    fall_penalty: float = 0.0
+
+    def __post_init__(self):
+        if not isinstance(self.gait, GaitConfig):
+            raise ValueError(f"ObjectiveConfig.gait must be a GaitConfig, got {type(self.gait).__name__}")
+        if not isinstance(self.n_cycles, int) or self.n_cycles < 1:
+            raise ValueError(f"ObjectiveConfig.n_cycles must be a positive integer, got {self.n_cycles!r}")
+        if not 0 < self.roll_threshold < math.pi / 2:
+            raise ValueError(f"ObjectiveConfig.roll_threshold must be in (0, pi/2) rad, got {self.roll_threshold!r}")
+        if not (math.isfinite(self.roll_width) and self.roll_width > 0):
+            raise ValueError(f"ObjectiveConfig.roll_width must be positive, got {self.roll_width!r}")
+        if not (math.isfinite(self.fall_penalty) and self.fall_penalty >= 0):
+            raise ValueError(f"ObjectiveConfig.fall_penalty must be finite and >= 0, got {self.fall_penalty!r}")
+
+    @property
+    def max_time(self) -> float:
+        """Longest possible measured window, ``n_cycles·(march_time + max_pause)`` (s)."""
+        return self.n_cycles * self.gait.cycle_max
+
+
+def horizon_steps(config: ObjectiveConfig, dt: float) -> int:
+    """Steps that always cover ``n_cycles`` cycles at step ``dt`` (s): the longest window plus
+    one step of slack per phase switch (each switch happens on a step boundary)."""
+    dt = float(dt)
+    if not (math.isfinite(dt) and dt > 0):
+        raise ValueError(f"dt must be positive and finite, got {dt!r}")
+    return int(math.ceil(config.max_time / dt - 1e-9)) + 2 * config.n_cycles + 2
+
+
+def segment_roll_sin(system: System, state: State) -> Float[Array, " nb"]:
+    """``sin(roll)`` of every segment: ``|y_b · n|``, the component of its hinge axis (local +y)
+    along the terrain normal below it.  0 upright or pitched, 1 lying on its side."""
+    kin = forward_kinematics(system, state)
+    y_axes = kin.R[:, :, 1]
+    normals = jax.vmap(system.terrain.normal)(kin.p[:, 0], kin.p[:, 1])
+    return jnp.abs(jnp.sum(y_axes * normals, axis=-1))
+
+
+class MonitorCarry(eqx.Module):
+    """What :class:`ObjectiveMonitor` tracks along a rollout.
+
+    Attributes:
+        gait: the gait's phase clock.
+        max_roll_sin: () worst ``sin(roll)`` so far in the measured window.
+        end_com: (3,) centre of mass when the last cycle ended (valid once ``done``).
+        end_time: () time when the last cycle ended (s).
+        done: () bool, the ``n_cycles``-th cycle has ended.
+    """
+
+    gait: GaitCarry
+    max_roll_sin: Float[Array, ""]
+    end_com: Float[Array, "3"]
+    end_time: Float[Array, ""]
+    done: Bool[Array, ""]
+
+
+class ObjectiveMonitor(Policy):
+    """Wraps the gait: same torques, plus roll tracking and the end-of-window snapshot.
+
+    After the last cycle the worm holds the pause controller (the rest of the fixed-length
+    horizon is not measured).
+    """
+
+    gait: MarchPause
+    system: System
+    n_cycles: int = eqx.field(static=True)
+
+    def init(self, state: State) -> MonitorCarry:
+        f = state.time.dtype
+        return MonitorCarry(
+            gait=self.gait.init(state),
+            max_roll_sin=jnp.zeros((), f),
+            end_com=jnp.zeros(3, f),
+            end_time=jnp.zeros((), f),
+            done=jnp.array(False),
+        )
+
+    def __call__(self, t, state: State, carry: MonitorCarry):
+        tau, g = self.gait(t, state, carry.gait)
+        finishing = (g.cycles >= self.n_cycles) & ~carry.done
+        done = carry.done | finishing
+        tau = jnp.where(done, pause_torque(self.gait.config, state.q, state.qd), tau)
+        roll = jnp.max(segment_roll_sin(self.system, state))
+        new = MonitorCarry(
+            gait=g,
+            max_roll_sin=jnp.where(carry.done, carry.max_roll_sin, jnp.maximum(carry.max_roll_sin, roll)),
+            end_com=jnp.where(finishing, center_of_mass(self.system, state), carry.end_com),
+            end_time=jnp.where(finishing, t, carry.end_time),
+            done=done,
+        )
+        return tau, new
+
+
+class Outcome(eqx.Module):
+    """Score and diagnostics of one rollout (scalars; a batch has a leading axis).
+
+    Attributes:
+        score: the original's objective (length/s): ``speed``, or 0 if fell or invalid.
+        surrogate: smooth stand-in for gradients (length/s), 0 if invalid; see module doc.
+        speed: forward COM speed along the uphill direction (length/s); NaN if blew up.
+        body_lengths_per_s: ``speed / spec.length``; NaN if blew up.
+        distance: forward COM advance (length units); NaN if blew up.
+        time: measured duration (s); the blow-up time if the run blew up.
+        max_roll: worst segment roll in the window (rad).
+        fell: () bool, ``max_roll > roll_threshold``.
+        blew_up: () bool, the simulation failed inside the measured window.
+        completed: () bool, all ``n_cycles`` cycles ended within the horizon.
+    """
+
+    score: Float[Array, ""]
+    surrogate: Float[Array, ""]
+    speed: Float[Array, ""]
+    body_lengths_per_s: Float[Array, ""]
+    distance: Float[Array, ""]
+    time: Float[Array, ""]
+    max_roll: Float[Array, ""]
+    fell: Bool[Array, ""]
+    blew_up: Bool[Array, ""]
+    completed: Bool[Array, ""]
+
+    @property
+    def valid(self) -> Bool[Array, ""]:
+        """Completed without blowing up: the speed is a real measurement."""
+        return self.completed & ~self.blew_up
+
+
+def roll_angle(roll_sin: Float[ArrayLike, "..."]) -> Float[Array, "..."]:
+    """``asin`` of a roll sine, clipped just below 1 so its gradient stays finite (rad)."""
+    return jnp.arcsin(jnp.clip(roll_sin, 0.0, 1.0 - 1e-6))
+
+
+def smooth_score(speed, max_roll_sin, config: ObjectiveConfig) -> Float[Array, ""]:
+    """The surrogate ``gate·speed − (1 − gate)·fall_penalty``.
+
+    ``gate = sigmoid((θ_thr − θ_max) / roll_width)``, a sigmoid in the worst roll angle
+    instead of the hard threshold.  The worst roll is a hard max over segments and time,
+    differentiable almost everywhere.
+    """
+    gate = jax.nn.sigmoid((config.roll_threshold - roll_angle(max_roll_sin)) / config.roll_width)
+    return gate * speed - (1.0 - gate) * config.fall_penalty
+
+
+def rollout(
+    system: System,
+    theta: Float[ArrayLike, " P"],
+    dt: Float[ArrayLike, ""],
+    n_steps: int,
+    layout: ControllerLayout | None = None,
+    config: ObjectiveConfig | None = None,
+    state: State | None = None,
+) -> Outcome:
+    """Score one flat controller vector ``theta`` (n_params,) on ``system``.
+
+    Pure and traceable in ``system``'s leaves, ``theta`` and ``dt``: ``vmap`` it over
+    candidates, slopes, frictions or step sizes (with one static ``n_steps``, e.g.
+    :func:`horizon_steps` of the smallest dt).  ``theta`` is not range-checked here (it may
+    be traced); use :meth:`ControllerLayout.validate` or ``from_unconstrained`` upstream.
+
+    Args:
+        system: the model (terrain, friction, spec).
+        theta: flat controller parameters, see :mod:`snakejax.controller`.
+        dt: step (s).
+        n_steps: simulated steps (static); at least ``horizon_steps(config, dt)``.
+        layout: the parameter layout (default: N = 9 for the spec's muscles);
+            ``layout.n_muscles`` must equal the spec's.
+        config: objective settings (default :class:`ObjectiveConfig`()).
+        state: start state (default :func:`snakejax.initial_state`).
+    """
+    layout = ControllerLayout(n_muscles=system.spec.n_muscles) if layout is None else layout
+    config = ObjectiveConfig() if config is None else config
+    if layout.n_muscles != system.spec.n_muscles:
+        raise ValueError(
+            f"controller layout has {layout.n_muscles} muscles but the worm spec has {system.spec.n_muscles}"
+        )
+    f = system.dtype
+    theta = jnp.asarray(theta, f)
+    state = initial_state(system) if state is None else state
+    gait = MarchPause(controller=layout.unflatten(theta), muscle_map=system.muscle_map, config=config.gait)
+    monitor = ObjectiveMonitor(gait=gait, system=system, n_cycles=config.n_cycles)
+    # One record (the final state); everything measured is in the monitor's carry.
+    traj = simulate(system, state, monitor, dt, n_steps, stride=n_steps)
+    final, carry, blew, t_bad = traj.final, traj.carry, traj.blew_up, traj.blowup_time
+    start_com = center_of_mass(system, state)
+    uphill = system.terrain.uphill(start_com[0], start_com[1])
+    completed = carry.done
+    end_com = jnp.where(completed, carry.end_com, center_of_mass(system, final))
+    end_time = jnp.where(completed, carry.end_time, final.time)
+    # A blow-up after the window closed does not spoil the measurement.
+    blew_up = blew & ~(completed & (t_bad > carry.end_time))
+    elapsed = end_time - state.time
+    distance = (end_com - start_com) @ uphill
+    speed = distance / jnp.where(elapsed > 0, elapsed, 1.0)
+    max_sin = carry.max_roll_sin
+    fell = max_sin > math.sin(config.roll_threshold)
+    valid = completed & ~blew_up
+    nan = jnp.asarray(jnp.nan, f)
+    zero = jnp.zeros((), f)
+    return Outcome(
+        score=jnp.where(valid & ~fell, speed, zero),
+        surrogate=jnp.where(valid, smooth_score(speed, max_sin, config), zero),
+        speed=jnp.where(blew_up, nan, speed),
+        body_lengths_per_s=jnp.where(blew_up, nan, speed / system.spec.length),
+        distance=jnp.where(blew_up, nan, distance),
+        time=jnp.where(blew_up, t_bad - state.time, elapsed),
+        max_roll=roll_angle(max_sin),
+        fell=fell,
+        blew_up=blew_up,
+        completed=completed,
+    )

@@ -1,0 +1,51 @@
+"""``snakejax evaluate`` on the lee2009 preset and on controller files."""
+
+import json
+
+import pytest
+
+from snakejax.cli import main
+from snakejax.controller import lee2009
+from snakejax.controller_io import save_controller
+
+KEYS = {"speed", "body_lengths_per_s", "distance", "time", "fell", "blew_up", "score", "completed", "controller"}
+
+
+def _json(capsys, argv):
+    rc = main(argv)
+    out = capsys.readouterr().out
+    return rc, json.loads(out)  # the whole of stdout is exactly one JSON object
+
+
+def test_evaluate_preset_json_text_and_file(capsys, tmp_path):
+    rc, res = _json(capsys, ["evaluate", "--controller", "lee2009", "--json"])
+    assert rc == 0 and KEYS <= set(res)
+    assert res["controller"] == "lee2009" and res["slope"] == 0.0 and res["friction"] == 1.0 and res["dt"] == 2e-3
+    assert res["blew_up"] is False and res["completed"] is True and isinstance(res["fell"], bool)
+    assert isinstance(res["speed"], float) and res["body_lengths_per_s"] == pytest.approx(res["speed"] / 10)
+    assert res["speed"] == pytest.approx(res["distance"] / res["time"])
+    assert 10.0 < res["time"] <= 15.02  # three march (3 s) / pause (<= 2 s) cycles
+
+    # The same controller from a file gives the same numbers; text output names the score.
+    path = tmp_path / "lee.json"
+    save_controller(path, lee2009(), name="lee2009")
+    rc, from_file = _json(capsys, ["evaluate", "--controller", str(path), "--json"])
+    assert rc == 0 and {k: from_file[k] for k in KEYS} == {k: res[k] for k in KEYS}
+    assert main(["evaluate", "--controller", "lee2009"]) == 0
+    text = capsys.readouterr().out
+    assert "score" in text and "body lengths / s" in text and f"{res['speed']:.6g}" in text
+
+
+def test_evaluate_bad_input(capsys, tmp_path):
+    bad = tmp_path / "bad.json"
+    bad.write_text("{ not json")
+    for argv, word in [
+        (["--controller", str(bad)], "not valid JSON"),
+        (["--controller", str(tmp_path / "none.json")], "not found"),
+        (["--controller", "lee2010"], "unknown controller"),
+        (["--controller", "lee2009", "--dt", "0"], "--dt"),
+        (["--controller", "lee2009", "--friction", "-1"], "--friction"),
+    ]:
+        assert main(["evaluate", *argv, "--json"]) == 2
+        captured = capsys.readouterr()
+        assert word in captured.err and captured.out == ""

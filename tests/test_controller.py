@@ -1,0 +1,189 @@
+"""Tent basis, the flat parameter layout, its bounds and reparametrisation, and controller files."""
+
+import json
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import snakejax as sj
+from snakejax.controller import (
+    AMPLITUDE,
+    LEE2009_PERIOD,
+    LEE2009_WEIGHTS,
+    PERIOD_MAX,
+    PERIOD_MIN,
+    PERIOD_UNIT,
+    ControllerLayout,
+    TentController,
+    lee2009,
+    tent_basis,
+)
+from snakejax.controller_io import controller_from_dict, controller_to_dict, load_controller, resolve_controller
+
+F64 = jnp.float64
+
+
+@pytest.mark.parametrize("n", [1, 2, 5, 9])
+def test_tent_basis_partition_of_unity_and_shape(n):
+    s = jnp.linspace(-2.0, 3.0, 1001, dtype=F64)
+    B = jax.vmap(lambda p: tent_basis(p, n))(s)
+    assert B.shape == (1001, n)
+    np.testing.assert_allclose(B.sum(1), 1.0, atol=1e-12)
+    assert float(B.min()) >= 0.0 and float(B.max()) <= 1.0
+    assert int(jnp.max(jnp.sum(B > 1e-12, axis=1))) <= 2  # at most two tents overlap
+
+
+def test_tent_basis_periodic_and_interpolates_nodes():
+    n = 9
+    s = jnp.linspace(0.0, 1.0, 37, dtype=F64)
+    base = jax.vmap(lambda p: tent_basis(p, n))(s)
+    for k in (-3, 1, 7):
+        np.testing.assert_allclose(jax.vmap(lambda p: tent_basis(p, n))(s + k), base, atol=1e-12)
+    # At node j the basis is the unit vector e_j ...
+    nodes = jnp.arange(n, dtype=F64) / n
+    np.testing.assert_allclose(jax.vmap(lambda p: tent_basis(p, n))(nodes), np.eye(n), atol=1e-12)
+    # ... halfway between nodes j and j+1 (periodically) it is 1/2, 1/2 ...
+    mid = jax.vmap(lambda p: tent_basis(p, n))(nodes + 0.5 / n)
+    expect = 0.5 * (np.eye(n) + np.roll(np.eye(n), 1, axis=1))
+    np.testing.assert_allclose(mid, expect, atol=1e-12)
+    # ... and values @ basis is the periodic linear interpolation of the node values.
+    vals = jnp.asarray(np.random.default_rng(0).normal(size=n))
+    s = jnp.linspace(0.0, 1.0, 200, endpoint=False, dtype=F64)
+    interp = jax.vmap(lambda p: vals @ tent_basis(p, n))(s)
+    ref = np.interp(np.asarray(s), np.arange(n + 1) / n, np.append(np.asarray(vals), vals[0]))
+    np.testing.assert_allclose(interp, ref, atol=1e-12)
+    with pytest.raises(ValueError, match="n_nodes"):
+        tent_basis(0.1, 0)
+
+
+def test_controller_torques_at_nodes_offset_and_period():
+    layout = ControllerLayout()
+    theta = jnp.asarray(lee2009(), F64)
+    ctrl = layout.unflatten(theta)
+    T = float(ctrl.period)
+    w = np.asarray(LEE2009_WEIGHTS)
+    for j in range(layout.n_nodes):
+        t = j * T / layout.n_nodes
+        # The weight w is stored in [0, 1]; the torque uses w - 1/2, so it lies in [-A/2, A/2].
+        np.testing.assert_allclose(ctrl.muscle_torques(t), AMPLITUDE * (w[:, j] - 0.5), atol=1e-9)
+        np.testing.assert_allclose(ctrl.muscle_torques(t + 3 * T), ctrl.muscle_torques(t), atol=1e-9)
+    mm = jnp.asarray(sj.WormSpec().muscle_matrix())
+    tau = ctrl.joint_torques(mm, 0.3)
+    np.testing.assert_allclose(tau, np.repeat(np.asarray(ctrl.muscle_torques(0.3)), 3), atol=1e-12)
+    ts = jnp.linspace(0.0, 5.0, 301, dtype=F64)
+    assert float(jnp.max(jnp.abs(jax.vmap(ctrl.muscle_torques)(ts)))) <= AMPLITUDE / 2 + 1e-9
+
+
+def test_layout_counts_bounds_and_round_trips():
+    layout = ControllerLayout()
+    assert layout.n_params == 28 and layout.n_weights == 27
+    assert len(layout.names()) == 28 and layout.names()[-1] == "period"
+    lo, hi = layout.bounds()
+    np.testing.assert_array_equal(lo[:27], 0.0)
+    np.testing.assert_array_equal(hi[:27], 1.0)
+    assert (lo[-1], hi[-1]) == (PERIOD_MIN, PERIOD_MAX) == (0.25, 1.25)
+    assert PERIOD_MIN == 50 * PERIOD_UNIT and PERIOD_MAX == 250 * PERIOD_UNIT
+    assert ControllerLayout(n_muscles=2, n_nodes=5).n_params == 11
+
+    theta = jnp.asarray(lee2009(), F64)
+    ctrl = layout.unflatten(theta)
+    assert isinstance(ctrl, TentController) and ctrl.weights.shape == (3, 9)
+    np.testing.assert_array_equal(ctrl.weights, np.asarray(LEE2009_WEIGHTS))
+    assert float(ctrl.period) == LEE2009_PERIOD
+    np.testing.assert_array_equal(layout.flatten(ctrl), theta)
+
+    key = jax.random.PRNGKey(3)
+    samples = layout.sample(key, (64,), dtype=F64)
+    assert samples.shape == (64, 28)
+    assert np.all(samples >= lo) and np.all(samples <= hi)
+    np.testing.assert_array_equal(samples, layout.sample(key, (64,), dtype=F64))  # reproducible
+    layout.validate(samples)  # valid
+
+    # Unconstrained form: any real vector maps to a valid controller, and it inverts.
+    z = jnp.concatenate([jnp.full((1, 28), -1e3), jnp.full((1, 28), 1e3), jax.random.normal(key, (6, 28))]).astype(F64)
+    th = layout.from_unconstrained(z)
+    assert np.all(np.isfinite(th)) and np.all(th >= lo) and np.all(th <= hi)
+    layout.validate(th)
+    np.testing.assert_allclose(layout.from_unconstrained(layout.to_unconstrained(samples)), samples, atol=1e-9)
+    zt = layout.to_unconstrained(theta)  # lee2009 has a weight of exactly 0: still finite
+    assert np.all(np.isfinite(zt))
+    np.testing.assert_allclose(layout.from_unconstrained(zt), theta, atol=2e-6)
+    np.testing.assert_array_equal(layout.project(theta.at[0].set(2.0).at[-1].set(0.0))[jnp.array([0, 27])], [1.0, 0.25])
+
+
+def test_validate_errors_name_the_problem():
+    layout = ControllerLayout()
+    good = lee2009()
+    with pytest.raises(ValueError, match=r"shape \(28,\)"):
+        layout.validate(good[:-1])
+    with pytest.raises(ValueError, match=r"w\[0,3\].*not finite"):
+        layout.validate(np.where(np.arange(28) == 3, np.nan, good))
+    with pytest.raises(ValueError, match=r"w\[1,0\].*outside its bounds \[0, 1\]"):
+        layout.validate(np.where(np.arange(28) == 9, 1.5, good))
+    with pytest.raises(ValueError, match="period.*outside its bounds.*seconds"):
+        layout.validate(np.append(good[:-1], 147.3))  # the original's step units, not seconds
+    with pytest.raises(ValueError, match=r"candidate 2"):
+        layout.validate(np.stack([good, good, np.append(good[:-1], 0.1)]))
+    for kwargs, word in [
+        (dict(n_nodes=0), "n_nodes"),
+        (dict(n_muscles=1.5), "n_muscles"),
+        (dict(period_min=2.0, period_max=1.0), "period"),
+        (dict(amplitude=-1.0), "amplitude"),
+    ]:
+        with pytest.raises(ValueError, match=word):
+            ControllerLayout(**kwargs)
+
+
+def test_lee2009_preset():
+    theta = lee2009()
+    assert theta.shape == (28,)
+    ControllerLayout().validate(theta)
+    assert theta[-1] == pytest.approx(0.736576)
+    assert theta[-1] / PERIOD_UNIT == pytest.approx(147.3152)  # inside the original's [50, 250]
+    assert theta[11] == 0.0 and theta[0] == 0.419852 and theta[26] == 0.672078
+    assert resolve_controller("lee2009").name == "lee2009"
+
+
+def test_controller_file_round_trip_and_errors(tmp_path):
+    spec = sj.WormSpec(n_segments=7, n_muscles=2, joint_damping=0.1)
+    layout = ControllerLayout(n_muscles=2, n_nodes=4)
+    theta = np.asarray(layout.sample(jax.random.PRNGKey(0), dtype=F64))
+    path = tmp_path / "c.json"
+    sj.save_controller(path, theta, layout, spec, name="mine")
+    saved = load_controller(path)
+    np.testing.assert_array_equal(saved.params, theta)
+    assert saved.layout == layout and saved.spec == spec and saved.name == "mine"
+    assert saved.period == theta[-1]
+    assert resolve_controller(str(path)).spec == spec
+    d = json.loads(path.read_text())
+    assert d["n_nodes"] == 4 and d["period"] == theta[-1] and len(d["params"]) == 9
+
+    with pytest.raises(FileNotFoundError, match="not found"):
+        load_controller(tmp_path / "missing.json")
+    with pytest.raises(ValueError, match="unknown controller"):
+        resolve_controller("lee2010")
+    bad = tmp_path / "bad.json"
+    bad.write_text('{"format": "snakejax.controller", "params": [0.1, ')
+    with pytest.raises(ValueError, match="not valid JSON"):
+        load_controller(bad)
+    good = controller_to_dict(lee2009(), name="x")
+    assert controller_from_dict(good).name == "x"
+    cases = [
+        (dict(format="other"), "not a snakejax controller"),
+        (dict(version=7), "version"),
+        (dict(params=good["params"][:-1]), "has 27 numbers, expected"),
+        (dict(params=good["params"][:-1] + ["0.7"]), "only numbers"),
+        (dict(period=0.5), "disagrees"),
+        (dict(params=[2.0] + good["params"][1:]), "outside its bounds"),
+        (dict(n_nodes=0), "n_nodes"),
+        (dict(n_muscles=2), "spec has 3 muscles"),
+        (dict(spec={"n_segments": 1}), "n_segments"),
+        (dict(spec={"wings": 2}), "unknown fields"),
+    ]
+    for change, word in cases:
+        with pytest.raises(ValueError, match=word):
+            controller_from_dict({**good, **change})
+    with pytest.raises(ValueError, match="JSON object"):
+        controller_from_dict([1, 2])

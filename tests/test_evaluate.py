@@ -1,0 +1,81 @@
+"""Batched evaluation: batch-size/position independence, blow-up flagging, caching, bad input."""
+
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import snakejax as sj
+from snakejax.controller import ControllerLayout, lee2009
+from snakejax.evaluate import DEFAULT_DT, as_records, compiled_evaluator, evaluate
+from snakejax.gait import GaitConfig
+from snakejax.objective import ObjectiveConfig, Outcome
+
+SHORT = ObjectiveConfig(gait=GaitConfig(march_time=0.4, max_pause=0.2), n_cycles=1)
+FIELDS = list(Outcome.__dataclass_fields__)
+
+
+def _candidates():
+    rng = np.random.default_rng(1)
+    lo, hi = ControllerLayout().bounds()
+    others = lo + (hi - lo) * rng.uniform(size=(3, 28))
+    return lee2009(), others
+
+
+@pytest.mark.parametrize("dtype", [jnp.float32, jnp.float64])
+def test_result_independent_of_batch_size_and_position(dtype):
+    theta, others = _candidates()
+    kw = dict(config=SHORT, dtype=dtype, chunk_size=4, slope=0.1, friction=0.8)
+    alone = evaluate(theta[None], **kw)
+    first = evaluate(np.concatenate([theta[None], others]), **kw)
+    last = evaluate(np.concatenate([others, theta[None]]), **kw)
+    six = evaluate(np.concatenate([others, others[:2], theta[None]]), **kw)  # two chunks, last padded
+    single = evaluate(theta, **kw)
+    assert alone.score.shape == (1,) and first.score.shape == (4,) and six.score.shape == (6,)
+    assert single.score.shape == () and alone.score.dtype == dtype
+    assert not np.any(first.blew_up) and np.all(first.completed)
+    for name in FIELDS:
+        a = np.asarray(getattr(alone, name))[0]
+        np.testing.assert_array_equal(np.asarray(getattr(first, name))[0], a, err_msg=name)
+        np.testing.assert_array_equal(np.asarray(getattr(last, name))[3], a, err_msg=name)
+        np.testing.assert_array_equal(np.asarray(getattr(six, name))[5], a, err_msg=name)
+        np.testing.assert_array_equal(np.asarray(getattr(single, name)), a, err_msg=name)
+    # The other candidates are not all equal to it (the batch really mixes different rollouts).
+    assert len(set(np.asarray(first.distance).tolist())) == 4
+    # Same static config, other slope: the compiled function is reused.
+    fn = compiled_evaluator(
+        sj.WormSpec(), ControllerLayout(), SHORT, sj.horizon_steps(SHORT, DEFAULT_DT), jnp.dtype(dtype).name
+    )
+    evaluate(theta, **{**kw, "slope": 0.0})
+    assert fn._cache_size() == 1
+
+
+def test_blow_up_is_flagged_never_scored():
+    theta, _ = _candidates()
+    out = evaluate(np.stack([theta, theta]), config=SHORT, dt=0.05, dtype=jnp.float32, chunk_size=2)
+    assert np.all(out.blew_up) and not np.any(out.valid)
+    np.testing.assert_array_equal(out.score, 0.0)  # NaN-free for optimizers ...
+    np.testing.assert_array_equal(out.surrogate, 0.0)
+    assert np.all(np.isnan(out.speed)) and np.all(np.isnan(out.distance))  # ... but never a speed
+    assert np.all(np.isfinite(out.time)) and float(out.time[0]) < SHORT.max_time
+    rec = as_records(out)[0]
+    assert rec["blew_up"] is True and rec["score"] is None and rec["speed"] is None and rec["distance"] is None
+
+
+def test_bad_input_raises_value_error():
+    theta, _ = _candidates()
+    with pytest.raises(ValueError, match="period.*outside"):
+        evaluate(np.append(theta[:-1], 5.0), config=SHORT)
+    with pytest.raises(ValueError, match=r"shape \(28,\)"):
+        evaluate(theta[:10], config=SHORT)
+    with pytest.raises(ValueError, match="dt"):
+        evaluate(theta, config=SHORT, dt=-1e-3)
+    with pytest.raises(ValueError, match="friction"):
+        evaluate(theta, config=SHORT, friction=-0.5)
+    with pytest.raises(ValueError, match="slope"):
+        evaluate(theta, config=SHORT, slope=float("nan"))
+    with pytest.raises(ValueError, match="muscles"):
+        evaluate(theta, config=SHORT, spec=sj.WormSpec(n_muscles=2), layout=ControllerLayout())
+    with pytest.raises(ValueError, match="chunk_size"):
+        evaluate(theta, config=SHORT, chunk_size=0)
+    with pytest.raises(ValueError, match="no candidates"):
+        evaluate(np.zeros((0, 28)), config=SHORT)
