@@ -202,7 +202,14 @@ def _is_ok(system: System, s: State) -> Bool[Array, ""]:
 
 
 def simulate(
-    system: System, state: State, program, dt, n_steps: int, stride: int = 1, method: str = "semi_implicit"
+    system: System,
+    state: State,
+    program,
+    dt,
+    n_steps: int,
+    stride: int = 1,
+    method: str = "semi_implicit",
+    remat: bool = False,
 ) -> Trajectory:
     """Integrate ``n_steps`` steps of ``dt`` under a torque program, recording every ``stride``.
 
@@ -215,6 +222,10 @@ def simulate(
         n_steps: number of steps (static); must be a multiple of ``stride``.
         stride: record every ``stride`` steps (static).
         method: ``"semi_implicit"`` (default) or ``"rk4"``; see :func:`step`.
+        remat: checkpoint each block of ``stride`` steps for reverse mode: the backward pass
+            stores only the ``n_steps / stride`` block-boundary states and recomputes the
+            steps inside a block, so memory is O(n_steps/stride + stride) instead of
+            O(n_steps) (choose ``stride ≈ sqrt(n_steps)``) for about one extra forward pass.
 
     A step that produces a non-finite state or a runaway velocity is rejected: the state
     freezes at the last good one and ``blew_up`` is set, so nothing downstream scores it.
@@ -249,6 +260,9 @@ def simulate(
     def block(carry, _):
         carry, _ = jax.lax.scan(one, carry, None, length=stride)
         return carry, carry[0]
+
+    if remat:
+        block = jax.checkpoint(block)
 
     f = system.dtype
     init = (state, policy.init(state), jnp.array(False), jnp.array(jnp.inf, f), jnp.zeros((), f))

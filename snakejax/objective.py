@@ -213,6 +213,7 @@ def rollout(
     layout: ControllerLayout | None = None,
     config: ObjectiveConfig | None = None,
     state: State | None = None,
+    checkpoint_every: int | None = None,
 ) -> Outcome:
     """Score one flat controller vector ``theta`` (n_params,) on ``system``.
 
@@ -230,6 +231,9 @@ def rollout(
             ``layout.n_muscles`` must equal the spec's.
         config: objective settings (default :class:`ObjectiveConfig`()).
         state: start state (default :func:`snakejax.initial_state`).
+        checkpoint_every: for reverse-mode gradients with bounded memory: checkpoint blocks
+            of this many steps (``simulate(remat=True)``); ``n_steps`` is rounded up to a
+            multiple of it (steps after the measured window do not change the result).
     """
     layout = ControllerLayout(n_muscles=system.spec.n_muscles) if layout is None else layout
     config = ObjectiveConfig() if config is None else config
@@ -243,7 +247,14 @@ def rollout(
     gait = MarchPause(controller=layout.unflatten(theta), muscle_map=system.muscle_map, config=config.gait)
     monitor = ObjectiveMonitor(gait=gait, system=system, n_cycles=config.n_cycles)
     # One record (the final state); everything measured is in the monitor's carry.
-    traj = simulate(system, state, monitor, dt, n_steps, stride=n_steps)
+    if checkpoint_every is None:
+        traj = simulate(system, state, monitor, dt, n_steps, stride=n_steps)
+    else:
+        k = int(checkpoint_every)
+        if k < 1:
+            raise ValueError(f"checkpoint_every must be a positive integer, got {checkpoint_every!r}")
+        n_blocks = -(-n_steps // k)
+        traj = simulate(system, state, monitor, dt, n_blocks * k, stride=k, remat=True)
     final, carry, blew, t_bad = traj.final, traj.carry, traj.blew_up, traj.blowup_time
     start_com = center_of_mass(system, state)
     uphill = system.terrain.uphill(start_com[0], start_com[1])
