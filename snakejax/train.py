@@ -40,6 +40,7 @@ from .gait import GaitConfig
 from .objective import ObjectiveConfig, horizon_steps
 from .spec import WormSpec
 
+AGGREGATES = ("mean", "min")
 STRATEGIES = {"restart": anneal.RestartAnnealing, "metropolis": anneal.MetropolisAnnealing}
 CHECKPOINT_VERSION = 1
 HISTORY_FIELDS = (
@@ -69,6 +70,8 @@ class TrainConfig:
     iterations: int = 25
     seed: int = 0
     slope: float = 0.0
+    extra_slopes: tuple[float, ...] = ()
+    aggregate: str = "mean"
     friction: float = 1.0
     dt: float = DEFAULT_DT
     n_nodes: int = 9
@@ -93,8 +96,10 @@ class TrainConfig:
             raise ValueError(f"seed must be a non-negative integer, got {self.seed!r}")
         if not (np.isfinite(self.dt) and self.dt > 0):
             raise ValueError(f"dt must be positive, got {self.dt!r}")
-        if not np.isfinite(self.slope):
-            raise ValueError(f"slope must be finite, got {self.slope!r}")
+        if not all(np.isfinite(s) for s in self.slopes):
+            raise ValueError(f"slopes must be finite, got {self.slopes!r}")
+        if self.aggregate not in AGGREGATES:
+            raise ValueError(f"aggregate must be one of {AGGREGATES}, got {self.aggregate!r}")
         if not (np.isfinite(self.friction) and self.friction >= 0):
             raise ValueError(f"friction must be >= 0, got {self.friction!r}")
         self.objective()  # range checks of the gait timing
@@ -108,6 +113,11 @@ class TrainConfig:
             temperature0=self.temperature0,
             temperature_cooling=self.temperature_cooling,
         )
+
+    @property
+    def slopes(self) -> tuple[float, ...]:
+        """Every terrain a candidate is scored on: ``slope`` then ``extra_slopes``."""
+        return (float(self.slope), *(float(x) for x in self.extra_slopes))
 
     def objective(self) -> ObjectiveConfig:
         """The objective: ``n_cycles`` march/pause cycles with this run's timing."""
@@ -138,6 +148,8 @@ class TrainConfig:
         known = {f.name for f in dataclasses.fields(cls)}
         if not isinstance(d, dict) or set(d) - known:
             raise ValueError(f"{path}: not a snakejax TrainConfig (unknown fields {sorted(set(d) - known)})")
+        if isinstance(d.get("extra_slopes"), list):
+            d["extra_slopes"] = tuple(d["extra_slopes"])
         return cls(**d)
 
 
@@ -164,26 +176,37 @@ class Trainer:
         return self.strategy.init(anneal.init_key(self.key), self.acfg)
 
     def evaluate(self, population: np.ndarray):
-        out = evaluate(
-            np.clip(np.asarray(population, np.float64), *self.layout.bounds()),
-            spec=self.spec,
-            slope=self.config.slope,
-            friction=self.config.friction,
-            dt=self.config.dt,
-            config=self.objective,
-            layout=self.layout,
-            dtype=self.config.dtype,
-            n_steps=self.n_steps,
-        )
-        return out
+        """Score (K, P) candidates on every slope; returns (scores (K,), valid (K,)).
+
+        With several slopes the score is their mean (or min, ``aggregate="min"``: the worst
+        case) and a candidate is valid only if it is valid on every slope.
+        """
+        theta = np.clip(np.asarray(population, np.float64), *self.layout.bounds())
+        scores, valid = [], []
+        for slope in self.config.slopes:
+            out = evaluate(
+                theta,
+                spec=self.spec,
+                slope=slope,
+                friction=self.config.friction,
+                dt=self.config.dt,
+                config=self.objective,
+                layout=self.layout,
+                dtype=self.config.dtype,
+                n_steps=self.n_steps,
+            )
+            scores.append(np.asarray(out.score, np.float64))
+            valid.append(np.asarray(out.valid))
+        scores, valid = np.stack(scores), np.stack(valid)
+        agg = scores.mean(0) if self.config.aggregate == "mean" else scores.min(0)
+        return agg, valid.all(0)
 
     def iterate(self, state: anneal.AnnealState):
         """One iteration: returns (new state, history row without wall time)."""
         k_ask, k_tell = anneal.iteration_keys(self.key, state.iteration)
         pop = self._ask(k_ask, state)
-        out = self.evaluate(np.asarray(pop))
-        valid = np.asarray(out.valid)
-        scores = np.where(valid, np.asarray(out.score), np.nan)
+        agg, valid = self.evaluate(np.asarray(pop))
+        scores = np.where(valid, agg, np.nan)
         f = pop.dtype
         new = self._tell(k_tell, state, pop, jnp.asarray(scores, f), jnp.asarray(valid))
         ok = np.isfinite(scores)
@@ -353,6 +376,10 @@ def add_arguments(p):
     p.add_argument("--seed", type=int, default=d.seed)
     p.add_argument("--out", default=None, help="run folder (default runs/train-seed<S>)")
     p.add_argument("--slope", type=float, default=d.slope, help="terrain slope ratio")
+    p.add_argument("--slopes", type=str, default=None,
+                   help="comma-separated slope ratios to train on at once (overrides --slope), e.g. 0,0.1,0.2")
+    p.add_argument("--aggregate", choices=AGGREGATES, default=d.aggregate,
+                   help="combine the slopes' scores by their mean or their minimum (worst case)")
     p.add_argument("--friction", type=float, default=d.friction)
     p.add_argument("--dt", type=float, default=d.dt)
     p.add_argument("--strategy", choices=sorted(STRATEGIES), default=d.strategy)
@@ -374,12 +401,15 @@ def run(args) -> int:
         out = pathlib.Path(args.resume)
         config = None
     else:
+        slopes = [args.slope] if args.slopes is None else _parse_floats(args.slopes, "--slopes")
         config = TrainConfig(
             strategy=args.strategy,
             population=args.population,
             iterations=args.iterations,
             seed=args.seed,
-            slope=args.slope,
+            slope=slopes[0],
+            extra_slopes=tuple(slopes[1:]),
+            aggregate=args.aggregate,
             friction=args.friction,
             dt=args.dt,
             neighbour_scale=args.neighbour_scale,
@@ -397,6 +427,16 @@ def run(args) -> int:
         print(f"run folder: {summary['run_dir']}")
         print(f"best speed: {summary['best_speed']:.4f} length units/s ({summary['best_body_lengths_per_s']:.4f} body lengths/s)")
     return 0
+
+
+def _parse_floats(text: str, flag: str) -> list[float]:
+    try:
+        vals = [float(x) for x in text.split(",") if x.strip()]
+    except ValueError:
+        raise ValueError(f"{flag} must be comma-separated numbers, got {text!r}") from None
+    if not vals:
+        raise ValueError(f"{flag} is empty")
+    return vals
 
 
 def _resume_dtype(run_dir) -> str | None:

@@ -88,3 +88,29 @@ def test_corrupt_or_mismatched_checkpoint_is_reported(tmp_path, capsys):
     assert "corrupt checkpoint" in capsys.readouterr().err
     assert main(["train", "--resume", str(tmp_path / "missing")]) == 2
     assert "does not exist" in capsys.readouterr().err
+
+
+def test_multi_slope_objective_aggregates(tmp_path):
+    from snakejax.controller import lee2009
+    from snakejax.train import Trainer, TrainConfig
+
+    timing = dict(march_time=0.4, max_pause=0.2, n_cycles=1)
+    both = Trainer(TrainConfig(slope=0.0, extra_slopes=(0.2,), **timing))
+    flat = Trainer(TrainConfig(slope=0.0, **timing))
+    up = Trainer(TrainConfig(slope=0.2, **timing))
+    worst = Trainer(TrainConfig(slope=0.0, extra_slopes=(0.2,), aggregate="min", **timing))
+    theta = np.stack([lee2009(), lee2009()])
+    s_both, v_both = both.evaluate(theta)
+    s_flat, _ = flat.evaluate(theta)
+    s_up, _ = up.evaluate(theta)
+    s_min, _ = worst.evaluate(theta)
+    np.testing.assert_allclose(s_both, (s_flat + s_up) / 2, rtol=1e-6)
+    np.testing.assert_allclose(s_min, np.minimum(s_flat, s_up), rtol=1e-6)
+    assert v_both.all()
+    with pytest.raises(ValueError, match="aggregate"):
+        TrainConfig(aggregate="median")
+    cfg_path = tmp_path / "config.json"
+    import dataclasses
+
+    cfg_path.write_text(json.dumps(dataclasses.asdict(TrainConfig(extra_slopes=(0.1, 0.2)))))
+    assert TrainConfig.from_json(cfg_path) == TrainConfig(extra_slopes=(0.1, 0.2))
