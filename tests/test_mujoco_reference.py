@@ -35,6 +35,7 @@ import pytest
 
 import snakejax as sj
 from snakejax import spatial
+from snakejax.mjcf import worm_mjcf
 
 mujoco = pytest.importorskip("mujoco")
 
@@ -60,34 +61,6 @@ SPECS = {
 
 
 # --------------------------------------------------------------------------- MuJoCo model
-
-
-def worm_mjcf(spec: sj.WormSpec, dt: float, gravity: float = 9.81) -> str:
-    """MJCF of the worm: nested bodies, segment i's frame at its centre of mass."""
-    a, m, h, b = spec.side, spec.mass, spec.hinge_height, spec.joint_damping
-    half = a / 2
-    opened, closed = [], []
-    for i in range(spec.n_segments):
-        if i == 0:
-            opened.append('<body name="seg0" pos="0 0 0"><freejoint name="root"/>')
-        else:
-            u = spec.joint_axes[i - 1]
-            opened.append(
-                f'<body name="seg{i}" pos="{a!r} 0 0">'
-                f'<joint name="j{i - 1}" type="hinge" pos="{-half!r} 0 {h!r}" '
-                f'axis="{u[0]!r} {u[1]!r} {u[2]!r}" damping="{b!r}" limited="false"/>'
-            )
-        opened.append(f'<geom type="box" size="{half!r} {half!r} {half!r}" mass="{m!r}"/>')
-        closed.append("</body>")
-    motors = "".join(f'<motor joint="j{j}" gear="1"/>' for j in range(spec.n_joints))
-    return (
-        "<mujoco>"
-        f'<option timestep="{dt!r}" integrator="RK4" gravity="0 0 {-gravity!r}">'
-        '<flag contact="disable"/></option>'
-        f"<worldbody>{''.join(opened)}{''.join(closed)}</worldbody>"
-        f"<actuator>{motors}</actuator>"
-        "</mujoco>"
-    )
 
 
 def run_mujoco(spec, state0, torques, dt, stride):

@@ -1,0 +1,277 @@
+"""Throughput benchmark: snakejax against MuJoCo (and MJX where installed) on the same CPU.
+
+Measures, in one run so that ratios are meaningful on a shared machine:
+
+* snakejax forward throughput in candidate-steps/s for a batch of worms under open-loop
+  travelling-wave torques (float32 and float64), compile time, peak temporary memory;
+* the cost of a gradient of a short-horizon rollout relative to its forward pass, in
+  reverse mode (with and without checkpointing) and forward mode (jvp over 28 directions);
+* MuJoCo (``mujoco.rollout``, Euler integrator, ground contact) with 1 and 2 threads on the
+  same worm, dt and controls; MJX on CPU if ``mujoco.mjx`` imports;
+* XLA's FLOP count per candidate-step and the fraction of the machine's measured float32
+  matmul peak that it represents.
+
+Usage::
+
+    python experiments/benchmark.py [--quick] [--json] [--out results/benchmark]
+
+``--quick`` (< 2 min) measures batch 4096 float32 forward, one gradient, and MuJoCo with 2
+threads.  ``--json`` prints one JSON object ``{"machine": ..., "results": [...]}``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import pathlib
+import platform
+import sys
+import time
+
+import jax
+
+jax.config.update("jax_enable_x64", True)
+
+import jax.numpy as jnp  # noqa: E402
+import numpy as np  # noqa: E402
+
+import snakejax as sj  # noqa: E402
+from snakejax.controller import ControllerLayout, lee2009  # noqa: E402
+from snakejax.gait import GaitConfig  # noqa: E402
+from snakejax.mjcf import worm_mjcf  # noqa: E402
+from snakejax.objective import ObjectiveConfig, rollout  # noqa: E402
+
+PERIOD = 0.7
+PHASE = 1.2
+AMPLITUDE = 25.0
+
+
+def wave_torques(n_steps, dt, nj, muscle_map, amplitudes):
+    """(B, n_steps, nj) travelling-wave joint torques, one amplitude per candidate."""
+    t = np.arange(n_steps) * dt
+    lag = np.arange(muscle_map.shape[1]) * PHASE
+    muscles = np.sin(2 * np.pi * t[:, None] / PERIOD - lag[None])  # (n, nm)
+    joints = muscles @ muscle_map.T  # (n, nj)
+    return amplitudes[:, None, None] * joints[None]
+
+
+def _timeit(fn, *args, repeats=3):
+    jax.block_until_ready(fn(*args))
+    best = np.inf
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        jax.block_until_ready(fn(*args))
+        best = min(best, time.perf_counter() - t0)
+    return best
+
+
+def snakejax_forward(batch, dtype, n_steps, dt):
+    system = sj.make_system(dtype=dtype)
+    s0 = sj.initial_state(system)
+    mm = np.asarray(system.muscle_map)
+    amps = jnp.asarray(np.linspace(10, 30, batch), dtype)
+    lag = jnp.arange(mm.shape[1], dtype=dtype) * PHASE
+
+    def one(a):
+        prog = lambda t: system.muscle_map @ (a * jnp.sin(2 * jnp.pi * t / PERIOD - lag))  # noqa: E731
+        return sj.simulate(system, s0, prog, dt, n_steps, stride=n_steps).final.pos
+
+    fn = jax.jit(jax.vmap(one))
+    t0 = time.perf_counter()
+    compiled = fn.lower(amps).compile()
+    compile_s = time.perf_counter() - t0
+    mem = compiled.memory_analysis()
+    temp = getattr(mem, "temp_size_in_bytes", None) if mem is not None else None
+    secs = _timeit(compiled, amps, repeats=2)
+    return dict(
+        engine="snakejax",
+        batch=batch,
+        dtype=jnp.dtype(dtype).name,
+        mode="forward",
+        threads=None,
+        n_steps=n_steps,
+        seconds=secs,
+        candidate_steps_per_s=batch * n_steps / secs,
+        compile_s=compile_s,
+        temp_bytes=temp,
+    )
+
+
+def step_flops(dtype):
+    """XLA's FLOP estimate for one vmapped step, per candidate."""
+    system = sj.make_system(dtype=dtype)
+    s0 = sj.initial_state(system)
+    B = 256
+    states = jax.tree_util.tree_map(lambda x: jnp.broadcast_to(x, (B,) + x.shape), s0)
+    fn = jax.jit(jax.vmap(lambda s: sj.step(system, s, jnp.zeros(9, dtype), 2e-3)))
+    ca = fn.lower(states).compile().cost_analysis()
+    ca = ca[0] if isinstance(ca, (list, tuple)) else ca
+    return float(ca.get("flops", float("nan"))) / B
+
+
+def matmul_peak():
+    n = 2048
+    a = jnp.ones((n, n), jnp.float32)
+    f = jax.jit(lambda x: x @ x)
+    secs = _timeit(f, a, repeats=3)
+    return 2 * n**3 / secs
+
+
+def gradient_cost(batch, dtype, dt):
+    """Reverse / forward-mode cost of d(surrogate)/d(θ) relative to the forward pass."""
+    cfg = ObjectiveConfig(gait=GaitConfig(march_time=0.5, max_pause=0.3, pause="pd", switching="smooth"), n_cycles=1)
+    n = int(np.ceil(cfg.max_time / dt)) + 4
+    system = sj.make_system(dtype=dtype)
+    layout = ControllerLayout()
+    thetas = jnp.asarray(np.repeat(lee2009()[None], batch, 0), dtype)
+    f = lambda th: rollout(system, th, dt, n, layout=layout, config=cfg).surrogate  # noqa: E731
+    k = int(np.sqrt(n))
+    f_ck = lambda th: rollout(system, th, dt, n, layout=layout, config=cfg, checkpoint_every=k).surrogate  # noqa: E731
+    fwd = jax.jit(jax.vmap(f))
+    rev = jax.jit(jax.vmap(jax.grad(f)))
+    rev_ck = jax.jit(jax.vmap(jax.grad(f_ck)))
+    jvp = jax.jit(jax.vmap(jax.jacfwd(f)))
+    out = []
+    t_fwd = _timeit(fwd, thetas, repeats=2)
+    n_steps = n
+    for mode, fn in (("forward", fwd), ("reverse", rev), ("reverse_checkpointed", rev_ck), ("jvp", jvp)):
+        secs = t_fwd if mode == "forward" else _timeit(fn, thetas, repeats=2)
+        mem = fn.lower(thetas).compile().memory_analysis()
+        out.append(
+            dict(
+                engine="snakejax",
+                batch=batch,
+                dtype=jnp.dtype(dtype).name,
+                mode=mode,
+                threads=None,
+                n_steps=n_steps,
+                seconds=secs,
+                candidate_steps_per_s=batch * n_steps / secs,
+                cost_vs_forward=secs / t_fwd,
+                temp_bytes=getattr(mem, "temp_size_in_bytes", None) if mem is not None else None,
+            )
+        )
+    return out
+
+
+def mujoco_rollout(batch, threads, n_steps, dt):
+    import mujoco
+    from mujoco import rollout as mj_rollout
+
+    spec = sj.WormSpec()
+    model = mujoco.MjModel.from_xml_string(worm_mjcf(spec, dt, ground=True, integrator="Euler"))
+    data = [mujoco.MjData(model) for _ in range(threads)]
+    mujoco.mj_forward(model, data[0])
+    state_size = mujoco.mj_stateSize(model, mujoco.mjtState.mjSTATE_FULLPHYSICS)
+    s0 = np.zeros(state_size)
+    mujoco.mj_getState(model, data[0], s0, mujoco.mjtState.mjSTATE_FULLPHYSICS)
+    init = np.repeat(s0[None], batch, 0)
+    mm = sj.WormSpec().muscle_matrix()
+    ctrl = wave_torques(n_steps, dt, spec.n_joints, mm, np.linspace(10, 30, batch))
+    kwargs = {}
+    if threads > 1:
+        kwargs["persistent_pool"] = True
+    with mj_rollout.Rollout(nthread=threads) as r:
+        r.rollout(model, data, init, ctrl[:, :10])  # warm-up
+        t0 = time.perf_counter()
+        r.rollout(model, data, init, ctrl)
+        secs = time.perf_counter() - t0
+    return dict(
+        engine="mujoco",
+        batch=batch,
+        dtype="float64",
+        mode="forward",
+        threads=threads,
+        n_steps=n_steps,
+        seconds=secs,
+        candidate_steps_per_s=batch * n_steps / secs,
+        version=mujoco.__version__,
+    )
+
+
+def mjx_forward(batch, n_steps, dt):
+    try:
+        import mujoco
+        from mujoco import mjx
+    except ImportError as e:
+        return dict(engine="mjx", batch=batch, dtype="float32", mode="forward", threads=None,
+                    candidate_steps_per_s=None, note=f"not installed ({e})")
+    model = mujoco.MjModel.from_xml_string(worm_mjcf(sj.WormSpec(), dt, ground=True, integrator="Euler"))
+    m = mjx.put_model(model)
+    d = mjx.put_data(model, mujoco.MjData(model))
+    step = jax.jit(jax.vmap(lambda dd: mjx.step(m, dd)))
+    ds = jax.tree_util.tree_map(lambda x: jnp.broadcast_to(x, (batch,) + x.shape), d)
+    t0 = time.perf_counter()
+    jax.block_until_ready(step(ds))
+    compile_s = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    for _ in range(n_steps):
+        ds = step(ds)
+    jax.block_until_ready(ds)
+    secs = time.perf_counter() - t0
+    return dict(engine="mjx", batch=batch, dtype="float32", mode="forward", threads=None, n_steps=n_steps,
+                seconds=secs, candidate_steps_per_s=batch * n_steps / secs, compile_s=compile_s)
+
+
+def main(argv=None):
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--quick", action="store_true", help="batch 4096 float32 + MuJoCo 2 threads, < 2 min")
+    p.add_argument("--json", action="store_true", help="print one JSON object")
+    p.add_argument("--out", default="results/benchmark")
+    p.add_argument("--steps", type=int, default=None, help="steps per measured rollout")
+    args = p.parse_args(argv)
+    dt = sj.DEFAULT_DT
+    n_steps = args.steps or (50 if args.quick else 200)
+    results = []
+    batches = [4096] if args.quick else [64, 256, 1024, 4096, 16384]
+    dtypes = [jnp.float32] if args.quick else [jnp.float32, jnp.float64]
+    for dtype in dtypes:
+        for b in batches:
+            results.append(snakejax_forward(b, dtype, n_steps, dt))
+            print(f"snakejax {jnp.dtype(dtype).name} batch {b}: {results[-1]['candidate_steps_per_s']:.3g} cand-steps/s",
+                  file=sys.stderr)
+    results += gradient_cost(64 if args.quick else 256, jnp.float32, dt)
+    for threads in [2] if args.quick else [1, 2]:
+        results.append(mujoco_rollout(256 if args.quick else 1024, threads, n_steps * 4, dt))
+        print(f"mujoco {threads} threads: {results[-1]['candidate_steps_per_s']:.3g} steps/s", file=sys.stderr)
+    if not args.quick:
+        results.append(mjx_forward(256, 20, dt))
+    flops = step_flops(jnp.float32)
+    peak = matmul_peak()
+    fwd = [r for r in results if r["engine"] == "snakejax" and r["mode"] == "forward" and r["dtype"] == "float32"]
+    best = max(fwd, key=lambda r: r["candidate_steps_per_s"])
+    mj2 = [r for r in results if r["engine"] == "mujoco" and r["threads"] == 2][0]
+    summary = dict(
+        flops_per_candidate_step=flops,
+        matmul_peak_flops=peak,
+        fraction_of_matmul_peak=flops * best["candidate_steps_per_s"] / peak,
+        snakejax_vs_mujoco_2threads=best["candidate_steps_per_s"] / mj2["candidate_steps_per_s"],
+    )
+    machine = dict(platform=platform.platform(), processor=platform.processor() or platform.machine(),
+                   cpus=os.cpu_count(), jax=jax.__version__)
+    out = pathlib.Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    doc = dict(machine=machine, summary=summary, results=results)
+    (out / "benchmark.json").write_text(json.dumps(doc, indent=2))
+    lines = ["| engine | mode | dtype | batch | threads | candidate-steps/s | vs forward |", "|---|---|---|---|---|---|---|"]
+    for r in results:
+        cps = r.get("candidate_steps_per_s")
+        cps_s = "n/a" if cps is None else f"{cps:,.0f}"
+        ratio = r.get("cost_vs_forward")
+        ratio_s = "" if ratio is None else f"{ratio:.2f}x"
+        threads = r.get("threads") or ""
+        lines.append(
+            f"| {r['engine']} | {r['mode']} | {r['dtype']} | {r['batch']} | {threads} | {cps_s} | {ratio_s} |"
+        )
+    (out / "benchmark.md").write_text("\n".join(lines) + "\n")
+    if args.json:
+        print(json.dumps(doc))
+    else:
+        print("\n".join(lines))
+        print(json.dumps(summary, indent=2))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
