@@ -61,17 +61,19 @@ HISTORY_FIELDS = (
 class TrainConfig:
     """Everything that determines a training run's result (saved as ``config.json``).
 
-    The default budget (64 candidates × 25 iterations) finishes in a few minutes on 2 cores;
+    The default budget (64 candidates × 15 iterations) finishes in a few minutes on 2 cores;
     the original ran 105 candidates × 100 iterations.
     """
 
     strategy: str = "restart"
     population: int = 64
-    iterations: int = 25
+    iterations: int = 15
     seed: int = 0
     slope: float = 0.0
     extra_slopes: tuple[float, ...] = ()
     aggregate: str = "mean"
+    replicas: int = 1
+    replica_noise: float = 1e-4
     friction: float = 1.0
     dt: float = DEFAULT_DT
     n_nodes: int = 9
@@ -88,7 +90,7 @@ class TrainConfig:
     def __post_init__(self):
         if self.strategy not in STRATEGIES:
             raise ValueError(f"strategy must be one of {sorted(STRATEGIES)}, got {self.strategy!r}")
-        for name in ("population", "iterations", "n_nodes", "n_cycles"):
+        for name in ("population", "iterations", "n_nodes", "n_cycles", "replicas"):
             v = getattr(self, name)
             if not isinstance(v, int) or v < 1:
                 raise ValueError(f"{name} must be a positive integer, got {v!r}")
@@ -98,6 +100,8 @@ class TrainConfig:
             raise ValueError(f"dt must be positive, got {self.dt!r}")
         if not all(np.isfinite(s) for s in self.slopes):
             raise ValueError(f"slopes must be finite, got {self.slopes!r}")
+        if not (np.isfinite(self.replica_noise) and self.replica_noise >= 0):
+            raise ValueError(f"replica_noise must be finite and >= 0, got {self.replica_noise!r}")
         if self.aggregate not in AGGREGATES:
             raise ValueError(f"aggregate must be one of {AGGREGATES}, got {self.aggregate!r}")
         if not (np.isfinite(self.friction) and self.friction >= 0):
@@ -175,13 +179,24 @@ class Trainer:
     def init_state(self) -> anneal.AnnealState:
         return self.strategy.init(anneal.init_key(self.key), self.acfg)
 
-    def evaluate(self, population: np.ndarray):
+    def evaluate(self, population: np.ndarray, iteration: int = 0):
         """Score (K, P) candidates on every slope; returns (scores (K,), valid (K,)).
 
         With several slopes the score is their mean (or min, ``aggregate="min"``: the worst
-        case) and a candidate is valid only if it is valid on every slope.
+        case) and a candidate is valid only if it is valid on every slope.  With
+        ``replicas = R > 1`` every candidate is also scored R times with its parameters
+        nudged by ``replica_noise`` (Gaussian, relative to each box side; the nudges are
+        drawn from (seed, iteration), so resumes repeat them) and the R scores are averaged:
+        an estimate of the *expected* speed under the rollouts' chaos, which a single
+        chaotic rollout overstates for the lucky candidates a search selects.
         """
         theta = np.clip(np.asarray(population, np.float64), *self.layout.bounds())
+        K, R = theta.shape[0], self.config.replicas
+        if R > 1:
+            lo, hi = self.layout.bounds()
+            rng = np.random.default_rng([self.config.seed, int(iteration), 0x5EED])
+            noise = self.config.replica_noise * (hi - lo) * rng.standard_normal((R - 1, K, theta.shape[1]))
+            theta = np.concatenate([theta, np.clip(theta[None] + noise, lo, hi).reshape(-1, theta.shape[1])])
         scores, valid = [], []
         for slope in self.config.slopes:
             out = evaluate(
@@ -197,15 +212,16 @@ class Trainer:
             )
             scores.append(np.asarray(out.score, np.float64))
             valid.append(np.asarray(out.valid))
-        scores, valid = np.stack(scores), np.stack(valid)
+        scores, valid = np.stack(scores), np.stack(valid)  # (n_slopes, R·K)
         agg = scores.mean(0) if self.config.aggregate == "mean" else scores.min(0)
-        return agg, valid.all(0)
+        agg, ok = agg.reshape(R, K), valid.all(0).reshape(R, K)
+        return agg.mean(0), ok.all(0)
 
     def iterate(self, state: anneal.AnnealState):
         """One iteration: returns (new state, history row without wall time)."""
         k_ask, k_tell = anneal.iteration_keys(self.key, state.iteration)
         pop = self._ask(k_ask, state)
-        agg, valid = self.evaluate(np.asarray(pop))
+        agg, valid = self.evaluate(np.asarray(pop), int(state.iteration))
         scores = np.where(valid, agg, np.nan)
         f = pop.dtype
         new = self._tell(k_tell, state, pop, jnp.asarray(scores, f), jnp.asarray(valid))
@@ -385,6 +401,10 @@ def add_arguments(p):
     p.add_argument("--strategy", choices=sorted(STRATEGIES), default=d.strategy)
     p.add_argument("--neighbour-scale", type=float, default=d.neighbour_scale)
     p.add_argument("--cooling", type=float, default=d.cooling)
+    p.add_argument("--replicas", type=int, default=d.replicas,
+                   help="score each candidate as the mean of R nudged copies (robust to chaos; R× cost)")
+    p.add_argument("--replica-noise", type=float, default=d.replica_noise,
+                   help="std of the replicas' parameter nudges, as a fraction of each bound's range")
     p.add_argument("--march-time", type=float, default=d.march_time, help="march duration per cycle (s)")
     p.add_argument("--max-pause", type=float, default=d.max_pause, help="longest pause per cycle (s)")
     p.add_argument("--cycles", type=int, default=d.n_cycles, help="march/pause cycles averaged (original: 3)")
@@ -410,6 +430,8 @@ def run(args) -> int:
             slope=slopes[0],
             extra_slopes=tuple(slopes[1:]),
             aggregate=args.aggregate,
+            replicas=args.replicas,
+            replica_noise=args.replica_noise,
             friction=args.friction,
             dt=args.dt,
             neighbour_scale=args.neighbour_scale,

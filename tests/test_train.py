@@ -114,3 +114,22 @@ def test_multi_slope_objective_aggregates(tmp_path):
 
     cfg_path.write_text(json.dumps(dataclasses.asdict(TrainConfig(extra_slopes=(0.1, 0.2)))))
     assert TrainConfig.from_json(cfg_path) == TrainConfig(extra_slopes=(0.1, 0.2))
+
+
+def test_replicas_average_nudged_copies():
+    from snakejax.controller import lee2009
+    from snakejax.train import Trainer, TrainConfig
+
+    timing = dict(march_time=0.4, max_pause=0.2, n_cycles=1)
+    theta = np.stack([lee2009(), lee2009()])
+    plain = Trainer(TrainConfig(**timing))
+    exact = Trainer(TrainConfig(replicas=3, replica_noise=0.0, **timing))
+    noisy = Trainer(TrainConfig(replicas=3, replica_noise=1e-3, **timing))
+    s0, _ = plain.evaluate(theta)
+    np.testing.assert_allclose(exact.evaluate(theta)[0], s0, rtol=1e-6)  # zero noise: same score
+    s1, v1 = noisy.evaluate(theta, iteration=2)
+    s2, _ = noisy.evaluate(theta, iteration=2)
+    np.testing.assert_array_equal(s1, s2)  # nudges are keyed by (seed, iteration)
+    assert v1.all() and s1.shape == (2,)
+    with pytest.raises(ValueError, match="replicas"):
+        TrainConfig(replicas=0)
