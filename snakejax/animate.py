@@ -17,7 +17,7 @@ def add_arguments(p):
     p.add_argument("--slope", type=float, default=0.0)
     p.add_argument("--friction", type=float, default=1.0)
     p.add_argument("--dt", type=float, default=DEFAULT_DT)
-    p.add_argument("--seconds", type=float, default=None, help="simulated time (default: three march/pause cycles)")
+    p.add_argument("--dtype", choices=["float32", "float64"], default="float32")
 
 
 def run(args) -> int:
@@ -28,11 +28,16 @@ def run(args) -> int:
     default = src.with_suffix(".gif") if src.suffix == ".json" else pathlib.Path(f"{saved.name or 'controller'}.gif")
     out = pathlib.Path(args.out) if args.out else default
     out.parent.mkdir(parents=True, exist_ok=True)
-    system, states, frame_dt = gait_trajectory(
-        saved.params, saved.layout, saved.spec, ObjectiveConfig(), args.slope, args.friction, args.dt, args.seconds
+    if args.dtype == "float64":
+        import jax
+
+        jax.config.update("jax_enable_x64", True)
+    system, outcome, states, frame_dt = gait_trajectory(
+        saved.params, saved.layout, saved.spec, ObjectiveConfig(), args.slope, args.friction, args.dt, args.dtype
     )
     save_gif(system, states, out, fps=int(round(1 / frame_dt)), max_frames=240)
-    fig = gait_figure(system, states, out.with_suffix(".png"), n_snapshots=8, title=f"{saved.name} gait")
+    title = f"{saved.name} gait: score {float(outcome.score):.3f} units/s (slope {args.slope:g})"
+    fig = gait_figure(system, states, out.with_suffix(".png"), n_snapshots=8, title=title)
     _mpl().close(fig)
     print(f"wrote {out}")
     print(f"wrote {out.with_suffix('.png')}")

@@ -179,3 +179,60 @@ def as_records(outcome: Outcome) -> list[dict]:
             r["score"] = r["surrogate"] = None
         recs.append(r)
     return recs
+
+
+def evaluate_trajectory(
+    params: Float[ArrayLike, " P"],
+    *,
+    frame_dt: float = 0.04,
+    spec: WormSpec | None = None,
+    slope: float = 0.0,
+    friction: float | None = None,
+    dt: float = DEFAULT_DT,
+    config: ObjectiveConfig | None = None,
+    layout: ControllerLayout | None = None,
+    contact: ContactParams | None = None,
+    dtype=None,
+    n_steps: int | None = None,
+    chunk_size: int = DEFAULT_CHUNK,
+):
+    """Score one controller exactly as :func:`evaluate` does and return its recorded motion.
+
+    The rollouts are chaotic, so a re-simulation compiled differently can end somewhere
+    else entirely; this runs the same vmapped chunk of ``chunk_size`` candidates (copies of
+    ``params``) through the same step loop, recording a frame every ``frame_dt`` seconds, so
+    the pictures show the motion that was scored.
+
+    Returns:
+        ``(system, outcome, states)``: the model, the :class:`Outcome` (scalars) and the
+        recorded states (stacked, starting with the initial state).
+    """
+    from .objective import rollout_trajectory
+    from .state import initial_state
+
+    spec = WormSpec() if spec is None else spec
+    config = ObjectiveConfig() if config is None else config
+    layout = ControllerLayout(n_muscles=spec.n_muscles) if layout is None else layout
+    f = _check_dtype(dtype)
+    theta = layout.validate(params)
+    if theta.ndim != 1:
+        raise ValueError(f"evaluate_trajectory takes one parameter vector, got shape {theta.shape}")
+    n_steps = horizon_steps(config, dt) if n_steps is None else n_steps
+    k = max(1, int(round(frame_dt / dt)))
+    n_steps = -(-int(n_steps) // k) * k
+    contact = ContactParams() if contact is None else contact
+    if friction is not None:
+        contact = eqx.tree_at(lambda c: c.friction, contact, jnp.asarray(friction, contact.friction.dtype))
+
+    def one(th, slope_a, contact, dt_a):
+        system = make_system(spec, contact=contact, terrain=Plane(slope_a), dtype=f)
+        return rollout_trajectory(system, th, dt_a, n_steps, k, layout=layout, config=config)
+
+    thetas = jnp.asarray(np.repeat(theta[None], chunk_size, axis=0), f)
+    slope_a, dt_a = jnp.asarray(slope, f), jnp.asarray(dt, f)
+    outcome, traj = jax.jit(jax.vmap(one, in_axes=(0, None, None, None)))(thetas, slope_a, contact, dt_a)
+    outcome = jax.tree_util.tree_map(lambda x: x[0], outcome)
+    system = make_system(spec, contact=contact, terrain=Plane(slope), dtype=f)
+    s0 = initial_state(system)
+    states = jax.tree_util.tree_map(lambda a, b: jnp.concatenate([a[None], b[0]]), s0, traj.states)
+    return system, outcome, states

@@ -9,14 +9,10 @@ import jax.numpy as jnp
 import numpy as np
 
 from .controller import ControllerLayout
-from .gait import MarchPause
-from .integrate import simulate
-from .model import ContactParams, make_system
+from .evaluate import evaluate_trajectory
 from .objective import ObjectiveConfig
 from .render import _mpl, gait_figure, save_gif
 from .spec import WormSpec
-from .state import initial_state
-from .terrain import Plane
 
 
 def learning_curve(history: list[dict], path=None):
@@ -70,26 +66,30 @@ def control_functions(theta, layout: ControllerLayout, path=None):
 
 
 def gait_trajectory(theta, layout: ControllerLayout, spec: WormSpec, objective: ObjectiveConfig, slope=0.0,
-                    friction=1.0, dt=2e-3, seconds=None, frame_dt=0.04):
-    """Simulate the march/pause gait of ``theta`` and return (system, recorded states)."""
-    system = make_system(spec, contact=ContactParams(friction=friction), terrain=Plane(slope))
-    s0 = initial_state(system)
-    policy = MarchPause(controller=layout.unflatten(jnp.asarray(theta, system.dtype)), muscle_map=system.muscle_map,
-                        config=objective.gait)
-    seconds = objective.max_time if seconds is None else seconds
-    stride = max(1, int(round(frame_dt / dt)))
-    n = max(stride, int(round(seconds / dt)) // stride * stride)
-    traj = jax.jit(lambda s: simulate(system, s, policy, dt, n, stride))(s0)
-    traj.raise_if_blew_up()
-    states = jax.tree_util.tree_map(lambda a, b: jnp.concatenate([a[None], b]), s0, traj.states)
-    return system, states, stride * dt
+                    friction=1.0, dt=2e-3, dtype="float32", frame_dt=0.04):
+    """The scored march/pause motion of ``theta``: (system, outcome, recorded states, frame dt).
+
+    Runs :func:`snakejax.evaluate.evaluate_trajectory`, i.e. the evaluation's own batched
+    step loop, so the picture is the rollout that produced the score (a re-simulation
+    compiled differently would, through the chaos, end elsewhere).
+    """
+    system, outcome, states = evaluate_trajectory(
+        theta, frame_dt=frame_dt, spec=spec, slope=slope, friction=friction, dt=dt, config=objective,
+        layout=layout, dtype=dtype,
+    )
+    if bool(outcome.blew_up):
+        raise FloatingPointError("the gait's simulation blew up; nothing to draw")
+    return system, outcome, states, max(1, int(round(frame_dt / dt))) * dt
 
 
 def gait_artifacts(theta, layout, spec, objective, config, out):
     """Write ``gait.png`` and ``gait.gif`` for ``theta`` into ``out``."""
     plt = _mpl()
     out = pathlib.Path(out)
-    system, states, frame_dt = gait_trajectory(theta, layout, spec, objective, config.slope, config.friction, config.dt)
-    fig = gait_figure(system, states, out / "gait.png", n_snapshots=8, title="learned gait (march/pause)")
+    system, outcome, states, frame_dt = gait_trajectory(
+        theta, layout, spec, objective, config.slope, config.friction, config.dt, config.dtype
+    )
+    title = f"learned gait (march/pause): score {float(outcome.score):.3f} units/s over {float(outcome.time):.1f} s"
+    fig = gait_figure(system, states, out / "gait.png", n_snapshots=8, title=title)
     plt.close(fig)
     save_gif(system, states, out / "gait.gif", fps=int(round(1 / frame_dt)), max_frames=240)

@@ -235,6 +235,29 @@ def rollout(
             of this many steps (``simulate(remat=True)``); ``n_steps`` is rounded up to a
             multiple of it (steps after the measured window do not change the result).
     """
+    return _rollout(system, theta, dt, n_steps, layout, config, state, checkpoint_every)[0]
+
+
+def rollout_trajectory(
+    system: System,
+    theta: Float[ArrayLike, " P"],
+    dt: Float[ArrayLike, ""],
+    n_steps: int,
+    record_every: int,
+    layout: ControllerLayout | None = None,
+    config: ObjectiveConfig | None = None,
+    state: State | None = None,
+):
+    """:func:`rollout` that also returns the :class:`~snakejax.integrate.Trajectory`, with a
+    state recorded every ``record_every`` steps (``n_steps`` must be a multiple of it).
+
+    The step loop is the one :func:`rollout` runs, so under the same batching (see
+    :func:`snakejax.evaluate.evaluate_trajectory`) the recorded motion is the scored one.
+    """
+    return _rollout(system, theta, dt, n_steps, layout, config, state, None, record_every)
+
+
+def _rollout(system, theta, dt, n_steps, layout, config, state, checkpoint_every, record_every=None):
     layout = ControllerLayout(n_muscles=system.spec.n_muscles) if layout is None else layout
     config = ObjectiveConfig() if config is None else config
     if layout.n_muscles != system.spec.n_muscles:
@@ -246,9 +269,9 @@ def rollout(
     state = initial_state(system) if state is None else state
     gait = MarchPause(controller=layout.unflatten(theta), muscle_map=system.muscle_map, config=config.gait)
     monitor = ObjectiveMonitor(gait=gait, system=system, n_cycles=config.n_cycles)
-    # One record (the final state); everything measured is in the monitor's carry.
+    # Everything measured is in the monitor's carry; records are only for pictures.
     if checkpoint_every is None:
-        traj = simulate(system, state, monitor, dt, n_steps, stride=n_steps)
+        traj = simulate(system, state, monitor, dt, n_steps, stride=record_every or n_steps)
     else:
         k = int(checkpoint_every)
         if k < 1:
@@ -271,7 +294,7 @@ def rollout(
     valid = completed & ~blew_up
     nan = jnp.asarray(jnp.nan, f)
     zero = jnp.zeros((), f)
-    return Outcome(
+    outcome = Outcome(
         score=jnp.where(valid & ~fell, speed, zero),
         surrogate=jnp.where(valid, smooth_score(speed, max_sin, config), zero),
         speed=jnp.where(blew_up, nan, speed),
@@ -283,3 +306,4 @@ def rollout(
         blew_up=blew_up,
         completed=completed,
     )
+    return outcome, traj

@@ -92,7 +92,7 @@ def test_corrupt_or_mismatched_checkpoint_is_reported(tmp_path, capsys):
 
 def test_multi_slope_objective_aggregates(tmp_path):
     from snakejax.controller import lee2009
-    from snakejax.train import Trainer, TrainConfig
+    from snakejax.train import TrainConfig, Trainer
 
     timing = dict(march_time=0.4, max_pause=0.2, n_cycles=1)
     both = Trainer(TrainConfig(slope=0.0, extra_slopes=(0.2,), **timing))
@@ -118,7 +118,7 @@ def test_multi_slope_objective_aggregates(tmp_path):
 
 def test_replicas_average_nudged_copies():
     from snakejax.controller import lee2009
-    from snakejax.train import Trainer, TrainConfig
+    from snakejax.train import TrainConfig, Trainer
 
     timing = dict(march_time=0.4, max_pause=0.2, n_cycles=1)
     theta = np.stack([lee2009(), lee2009()])
@@ -133,3 +133,21 @@ def test_replicas_average_nudged_copies():
     assert v1.all() and s1.shape == (2,)
     with pytest.raises(ValueError, match="replicas"):
         TrainConfig(replicas=0)
+
+
+def test_animate_renders_the_scored_motion(tmp_path, capsys):
+    gif = tmp_path / "lee.gif"
+    assert main(["animate", "lee2009", "--out", str(gif)]) == 0
+    with Image.open(gif) as im:
+        assert im.n_frames > 50
+    assert (tmp_path / "lee.png").exists()
+    from snakejax.controller import lee2009
+    from snakejax.evaluate import evaluate, evaluate_trajectory
+    from snakejax.gait import GaitConfig
+    from snakejax.objective import ObjectiveConfig
+
+    cfg = ObjectiveConfig(gait=GaitConfig(march_time=0.6, max_pause=0.3), n_cycles=2)
+    scored = evaluate(lee2009(), config=cfg)
+    _, again, states = evaluate_trajectory(lee2009(), config=cfg)
+    assert float(again.distance) == float(scored.distance)  # bit for bit: the picture is the scored run
+    assert states.pos.shape[0] > 20
