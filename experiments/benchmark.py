@@ -220,11 +220,14 @@ def main(argv=None):
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.add_argument("--out", default="results/benchmark")
     p.add_argument("--steps", type=int, default=None, help="steps per measured rollout")
+    p.add_argument("--batches", type=str, default=None, help="comma-separated batch sizes (overrides the mode's)")
     args = p.parse_args(argv)
     dt = sj.DEFAULT_DT
     n_steps = args.steps or (50 if args.quick else 200)
     results = []
     batches = [4096] if args.quick else [64, 256, 1024, 4096, 16384]
+    if args.batches:
+        batches = [int(b) for b in args.batches.split(",")]
     dtypes = [jnp.float32] if args.quick else [jnp.float32, jnp.float64]
     for dtype in dtypes:
         for b in batches:

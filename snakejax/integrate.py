@@ -23,7 +23,6 @@ from .kinematics import forward_kinematics
 from .model import System
 from .state import State, check_state
 
-
 METHODS = ("semi_implicit", "rk4")
 
 #: Default time step (s), chosen by ``experiments/contact_study.py`` with the default contact
