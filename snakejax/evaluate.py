@@ -86,6 +86,33 @@ def _check_dtype(dtype):
     return f
 
 
+def _prepare(spec, config, layout, dtype, dt, slope, friction, contact, n_steps, chunk_size):
+    """Defaults and boundary checks shared by :func:`evaluate` and :func:`evaluate_trajectory`."""
+    spec = WormSpec() if spec is None else spec
+    config = ObjectiveConfig() if config is None else config
+    layout = ControllerLayout(n_muscles=spec.n_muscles) if layout is None else layout
+    if layout.n_muscles != spec.n_muscles:
+        raise ValueError(f"controller layout has {layout.n_muscles} muscles but the worm spec has {spec.n_muscles}")
+    f = _check_dtype(dtype)
+    dt = float(dt)
+    if not (np.isfinite(dt) and dt > 0):
+        raise ValueError(f"dt must be positive and finite, got {dt!r}")
+    for name, v in (("slope", slope), ("friction", friction)):
+        if v is not None and not np.isfinite(v):
+            raise ValueError(f"{name} must be finite, got {v!r}")
+    if friction is not None and friction < 0:
+        raise ValueError(f"friction must be >= 0, got {friction!r}")
+    if not isinstance(chunk_size, (int, np.integer)) or chunk_size < 1:
+        raise ValueError(f"chunk_size must be a positive integer, got {chunk_size!r}")
+    n_steps = horizon_steps(config, dt) if n_steps is None else n_steps
+    if not isinstance(n_steps, (int, np.integer)) or n_steps < 1:
+        raise ValueError(f"n_steps must be a positive integer, got {n_steps!r}")
+    contact = ContactParams() if contact is None else contact
+    if friction is not None:
+        contact = eqx.tree_at(lambda c: c.friction, contact, jnp.asarray(friction, contact.friction.dtype))
+    return spec, config, layout, f, dt, contact, n_steps
+
+
 def evaluate(
     params: Float[ArrayLike, "B P"],
     *,
@@ -121,28 +148,9 @@ def evaluate(
     Returns:
         :class:`~snakejax.objective.Outcome` with (B,) leaves ((), for a single vector).
     """
-    spec = WormSpec() if spec is None else spec
-    config = ObjectiveConfig() if config is None else config
-    layout = ControllerLayout(n_muscles=spec.n_muscles) if layout is None else layout
-    if layout.n_muscles != spec.n_muscles:
-        raise ValueError(f"controller layout has {layout.n_muscles} muscles but the worm spec has {spec.n_muscles}")
-    f = _check_dtype(dtype)
-    dt = float(dt)
-    if not (np.isfinite(dt) and dt > 0):
-        raise ValueError(f"dt must be positive and finite, got {dt!r}")
-    for name, v in (("slope", slope), ("friction", friction)):
-        if v is not None and not np.isfinite(v):
-            raise ValueError(f"{name} must be finite, got {v!r}")
-    if friction is not None and friction < 0:
-        raise ValueError(f"friction must be >= 0, got {friction!r}")
-    if not isinstance(chunk_size, (int, np.integer)) or chunk_size < 1:
-        raise ValueError(f"chunk_size must be a positive integer, got {chunk_size!r}")
-    n_steps = horizon_steps(config, dt) if n_steps is None else n_steps
-    if not isinstance(n_steps, (int, np.integer)) or n_steps < 1:
-        raise ValueError(f"n_steps must be a positive integer, got {n_steps!r}")
-    contact = ContactParams() if contact is None else contact
-    if friction is not None:
-        contact = eqx.tree_at(lambda c: c.friction, contact, jnp.asarray(friction, contact.friction.dtype))
+    spec, config, layout, f, dt, contact, n_steps = _prepare(
+        spec, config, layout, dtype, dt, slope, friction, contact, n_steps, chunk_size
+    )
     theta = layout.validate(params) if validate else np.asarray(params)
     single = theta.ndim == 1
     theta = np.atleast_2d(theta)
@@ -210,19 +218,14 @@ def evaluate_trajectory(
     from .objective import rollout_trajectory
     from .state import initial_state
 
-    spec = WormSpec() if spec is None else spec
-    config = ObjectiveConfig() if config is None else config
-    layout = ControllerLayout(n_muscles=spec.n_muscles) if layout is None else layout
-    f = _check_dtype(dtype)
+    spec, config, layout, f, dt, contact, n_steps = _prepare(
+        spec, config, layout, dtype, dt, slope, friction, contact, n_steps, chunk_size
+    )
     theta = layout.validate(params)
     if theta.ndim != 1:
         raise ValueError(f"evaluate_trajectory takes one parameter vector, got shape {theta.shape}")
-    n_steps = horizon_steps(config, dt) if n_steps is None else n_steps
     k = max(1, int(round(frame_dt / dt)))
     n_steps = -(-int(n_steps) // k) * k
-    contact = ContactParams() if contact is None else contact
-    if friction is not None:
-        contact = eqx.tree_at(lambda c: c.friction, contact, jnp.asarray(friction, contact.friction.dtype))
 
     def one(th, slope_a, contact, dt_a):
         system = make_system(spec, contact=contact, terrain=Plane(slope_a), dtype=f)
