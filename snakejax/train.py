@@ -176,6 +176,11 @@ class Trainer:
         self._ask = jax.jit(lambda k, st: self.strategy.ask(k, st, self.acfg))
         self._tell = jax.jit(lambda k, st, pop, s, v: self.strategy.tell(k, st, pop, s, v, self.acfg))
 
+    @property
+    def steps_per_candidate(self) -> int:
+        """Simulated steps spent on one candidate: horizon × replicas × slopes."""
+        return self.n_steps * self.config.replicas * len(self.config.slopes)
+
     def init_state(self) -> anneal.AnnealState:
         return self.strategy.init(anneal.init_key(self.key), self.acfg)
 
@@ -235,7 +240,7 @@ class Trainer:
             r=float(new.r),
             temperature=float(new.temperature),
             evaluations=int(new.evaluations),
-            sim_steps=int(new.evaluations) * self.n_steps,
+            sim_steps=int(new.evaluations) * self.steps_per_candidate,
         )
         return new, row
 
@@ -371,7 +376,7 @@ def train(config: TrainConfig, out, resume: bool = False, progress: bool = True,
         best_controller=str(out / "best_controller.json"),
         iterations=int(state.iteration),
         evaluations=int(state.evaluations),
-        sim_steps=int(state.evaluations) * trainer.n_steps,
+        sim_steps=int(state.evaluations) * trainer.steps_per_candidate,
         wall_time=t_prev,
         config=dataclasses.asdict(config),
     )
