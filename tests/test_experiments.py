@@ -1,0 +1,147 @@
+"""Smoke tests of the experiment scripts: each ``--quick`` run writes its tables and figures.
+
+Each script runs as a subprocess (as a user would run it) into a temporary folder, with the
+persistent compilation cache of ``conftest.py`` so repeated runs skip most compiling.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+import os
+import pathlib
+import subprocess
+import sys
+import time
+
+ROOT = pathlib.Path(__file__).resolve().parents[1]
+PNG = b"\x89PNG\r\n\x1a\n"
+
+
+def _run(script: str, *args, timeout=300) -> str:
+    env = dict(os.environ)
+    env.setdefault("SNAKEJAX_JAX_CACHE", str(ROOT / ".jax_cache"))
+    t0 = time.perf_counter()
+    proc = subprocess.run(
+        [sys.executable, str(ROOT / "experiments" / script), "--quick", *args],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        timeout=timeout,
+        env=env,
+    )
+    assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
+    print(f"{script} --quick: {time.perf_counter() - t0:.1f} s")
+    return proc.stdout
+
+
+def _rows(path) -> list[dict]:
+    with open(path, newline="") as fh:
+        return list(csv.DictReader(fh))
+
+
+def _png(path):
+    assert path.is_file() and path.stat().st_size > 1000, path
+    assert path.read_bytes()[:8] == PNG, path
+
+
+def _num(x) -> float:
+    return float(x) if x != "" else math.nan
+
+
+def test_slopes_quick_trains_robust_controller_and_writes_table(tmp_path):
+    out = tmp_path / "slopes"
+    stdout = _run("slopes.py", "--out", str(out), "--train-robust", "--controller", "lee2009")
+    assert "speed along the slope" in stdout
+    best = out / "robust" / "best_controller.json"
+    assert best.is_file() and json.loads(best.read_text())["format"] == "snakejax.controller"
+    cfg = json.loads((out / "robust" / "config.json").read_text())
+    assert cfg["slope"] == 0.0 and cfg["extra_slopes"] == [0.1, 0.2]
+    _png(out / "advance_vs_slope.png")
+    rows = _rows(out / "slopes.csv")
+    assert {r["controller"] for r in rows} == {"lee2009", "slope"}
+    assert sorted({float(r["slope"]) for r in rows}) == [-0.1, 0.1, 0.3]
+    assert len(rows) == 2 * 3 * 2  # controllers x slopes x members
+    for r in rows:
+        assert r["fell"] in ("0", "1") and r["valid"] == "1"
+        assert math.isfinite(_num(r["speed"])) and _num(r["score"]) == (0.0 if r["fell"] == "1" else _num(r["speed"]))
+    summ = _rows(out / "slopes_summary.csv")
+    assert len(summ) == 6
+    for s in summ:
+        assert _num(s["speed_min"]) <= _num(s["speed_mean"]) <= _num(s["speed_max"])
+    info = json.loads((out / "summary.json").read_text())
+    assert info["mode"] == "quick" and info["robust_run"].endswith("robust")
+
+
+def test_sensitivity_quick_writes_tables_and_flags(tmp_path):
+    out = tmp_path / "sens"
+    stdout = _run("sensitivity.py", "--out", str(out), "--controller", "lee2009")
+    assert "exploit" in stdout
+    for name in ("sensitivity_scores.png", "divergence.png", "dt_convergence.png"):
+        _png(out / name)
+    rows = _rows(out / "sensitivity.csv")
+    fams = {r["family"] for r in rows}
+    assert fams == {"nominal", "lane", "dt", "stiffness", "nudge", "dtype"}
+    lanes = [r for r in rows if r["family"] == "lane"]
+    assert sorted(int(r["sample"]) for r in lanes) == list(range(1, 16))  # the nominal is lane 0
+    assert {r["dtype"] for r in rows} == {"float32", "float64"}
+    nominal = next(r for r in rows if r["family"] == "nominal")
+    assert all(0 <= _num(r["predictable_s"]) <= 0.8 + 1e-9 for r in rows)
+    div = _rows(out / "divergence.csv")
+    assert {r["reference"] for r in div} == {"nominal", "finest_dt"}
+    nom_div = [r for r in div if r["family"] == "nominal" and r["reference"] == "nominal"]
+    assert nom_div and all(_num(r["abs_diff"]) == 0.0 for r in nom_div)
+    summ = _rows(out / "sensitivity_summary.csv")
+    assert len(summ) == 1 and summ[0]["gait"] == "lee2009" and summ[0]["exploit"] in ("0", "1")
+    assert 1 <= int(summ[0]["lane_distinct"]) <= 16
+    assert _num(summ[0]["lane_min"]) <= _num(summ[0]["nominal_score"]) <= _num(summ[0]["lane_max"])
+    assert math.isclose(_num(summ[0]["nominal_score"]), _num(nominal["score"]))
+
+
+def test_sweep_quick_resumes_without_redoing_points(tmp_path):
+    out = tmp_path / "sweep"
+    _run("sweep.py", "--out", str(out))
+    _png(out / "sweep_heatmap.png")
+    rows = _rows(out / "sweep.csv")
+    assert len(rows) == 8 and len({r["point_id"] for r in rows}) == 8  # 2 cooling x 2 scale x 2 N tents
+    assert {r["group"] for r in rows} == {"pop4_N5_march0.5_pause0.3", "pop4_N9_march0.5_pause0.3"}
+    for r in rows:
+        assert int(r["evaluations"]) == 8 and int(r["iterations"]) == 2
+        assert 0 <= _num(r["reeval_valid"]) <= 1 and math.isfinite(_num(r["reeval_mean"]))
+    curves = _rows(out / "sweep_curves.csv")
+    assert len(curves) == 8 * 2
+    best = json.loads((out / "best.json").read_text())
+    assert best["best"]["point_id"] in {r["point_id"] for r in rows}
+
+    # A finished sweep restarts without running anything.
+    stdout = _run("sweep.py", "--out", str(out))
+    assert "8 already in" in stdout and "0 to run" in stdout
+    assert _rows(out / "sweep.csv") == rows
+
+    # Interrupted: drop one group's rows (and a torn last line); only those points run again.
+    keep = [r for r in rows if r["group"].startswith("pop4_N9")]
+    with open(out / "sweep.csv", "w", newline="") as fh:
+        w = csv.DictWriter(fh, fieldnames=list(rows[0]))
+        w.writeheader()
+        w.writerows(keep)
+        fh.write(keep[0]["point_id"] + ",4,0.5")  # a row cut short by a kill
+    stdout = _run("sweep.py", "--out", str(out))
+    assert "4 already in" in stdout and "4 to run" in stdout
+    again = [r for r in _rows(out / "sweep.csv") if None not in r.values()]
+    assert {r["point_id"] for r in again} == {r["point_id"] for r in rows}
+    by_id = {r["point_id"]: r for r in rows}
+    for r in again:  # the recomputed points reproduce the first run exactly
+        assert r["best_score"] == by_id[r["point_id"]]["best_score"]
+
+    # Other budget settings in the same folder are refused.
+    env = dict(os.environ, SNAKEJAX_JAX_CACHE=str(ROOT / ".jax_cache"))
+    proc = subprocess.run(
+        [sys.executable, str(ROOT / "experiments" / "sweep.py"), "--quick", "--evals", "12", "--out", str(out)],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        env=env,
+        timeout=120,
+    )
+    assert proc.returncode != 0 and "other settings" in proc.stderr
