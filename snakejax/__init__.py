@@ -20,15 +20,29 @@ Read top-down:
 * :mod:`snakejax.evaluate` — batched, cached evaluation of many controllers.
 * :mod:`snakejax.controller_io` — controller JSON files.
 * :mod:`snakejax.evaluate_cli` — the ``snakejax evaluate`` command.
+* :mod:`snakejax.gradients` — value-and-gradient of the objective wrt the controller
+  parameters: reverse mode with checkpointing, forward mode over the parameter directions,
+  and their measured costs.
+* :mod:`snakejax.smoothing` — the Gaussian-smoothed objective and its first-order
+  (per-sample gradient) and zeroth-order (antithetic Gaussian) gradient estimators.
+* :mod:`snakejax.optimize` — optimistix / jaxopt / optax / evosax / annealing wrappers on a
+  common budget in simulated steps, multi-start with ``vmap``, one :class:`Result` record.
+* :mod:`snakejax.ledger` — a compiled-once, host-evaluated objective that records and
+  charges every evaluation (the comparison's bookkeeping).
+* :mod:`snakejax.chaos` — tangent growth, finite-time Lyapunov exponents, 1-D slices.
 """
 
+from . import chaos, gradients, optimize, smoothing
 from .controller import ControllerLayout, TentController, lee2009, tent_basis
 from .controller_io import SavedController, load_controller, resolve_controller, save_controller
 from .evaluate import evaluate
 from .gait import GaitConfig, MarchPause
+from .gradients import rollout_value_and_grad
 from .integrate import DEFAULT_DT, Policy, TimeFunction, TorqueArray, Trajectory, simulate, step
+from .ledger import Ledger
 from .model import ContactParams, System, make_system
 from .objective import ObjectiveConfig, Outcome, horizon_steps, rollout
+from .optimize import CostModel, Problem, Result
 from .quantities import center_of_mass, kinetic_energy, momentum, potential_energy, total_energy
 from .spec import WormSpec
 from .state import State, check_state, initial_state
@@ -40,12 +54,16 @@ __all__ = [
     "DEFAULT_DT",
     "ContactParams",
     "ControllerLayout",
+    "CostModel",
     "GaitConfig",
+    "Ledger",
     "MarchPause",
     "ObjectiveConfig",
     "Outcome",
     "Plane",
     "Policy",
+    "Problem",
+    "Result",
     "SavedController",
     "State",
     "System",
@@ -56,8 +74,10 @@ __all__ = [
     "Trajectory",
     "WormSpec",
     "center_of_mass",
+    "chaos",
     "check_state",
     "evaluate",
+    "gradients",
     "horizon_steps",
     "initial_state",
     "kinetic_energy",
@@ -65,11 +85,14 @@ __all__ = [
     "load_controller",
     "make_system",
     "momentum",
+    "optimize",
     "potential_energy",
     "resolve_controller",
     "rollout",
+    "rollout_value_and_grad",
     "save_controller",
     "simulate",
+    "smoothing",
     "step",
     "tent_basis",
     "total_energy",

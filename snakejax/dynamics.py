@@ -67,7 +67,7 @@ def forward_dynamics(
         pa = pA[i] + Ia @ c[j] + U[j] * (u[j] / D[j])
         IA[j] = IA[j] + X.T @ Ia @ X
         pA[j] = pA[j] + X.T @ pa
-    a0 = -jnp.linalg.solve(IA[0], pA[0])
+    a0 = -spatial.spd_solve(IA[0], pA[0])  # IA[0] is the (SPD) articulated inertia of the whole worm
     a, qdd = a0, []
     for j in range(nj):
         ap = kin.X[j] @ a + c[j]

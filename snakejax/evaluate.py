@@ -9,10 +9,16 @@ count and dtype are static and select the cached compiled function
 
 Batch-size independence: XLA compiles a vmapped program differently for different batch
 sizes, so the same candidate can differ in the last bits between a batch of 1 and a batch
-of 4.  :func:`evaluate` therefore always runs fixed-size chunks of ``chunk_size``
-candidates through one compiled function (padding the last chunk with copies of the last
-candidate): a candidate's result is bit-for-bit the same whatever the batch size or its
-position in the batch.
+of 4 — and over the chaotic 15-s horizon last bits become different gaits (one controller
+scored 0.26 … 0.78 units/s across compilations).  :func:`evaluate` therefore always runs
+fixed-size chunks of ``chunk_size`` candidates through one compiled function (padding the
+last chunk with copies of the last candidate): a candidate's result is bit-for-bit the
+same whatever the batch size or its position in the batch.  Within a chunk every lane runs
+the same elementwise code: the floating base's 6×6 solve is an unrolled Cholesky
+(:func:`snakejax.spatial.spd_solve`) because ``jnp.linalg.solve`` there made lanes 8–15 of
+a 16-wide chunk round differently from lanes 0–7 (the same controller scored 0.781 in
+lanes 0–7 and 0.418 in lanes 8–15); ``tests/test_evaluate.py`` checks positions across
+the chunk.
 
 For sweeps (vmap over slope, friction or dt as well) use :func:`evaluate_one` or
 :func:`snakejax.objective.rollout` directly under your own ``vmap``.

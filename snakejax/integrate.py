@@ -246,15 +246,22 @@ def simulate(
     policy = _as_policy(program, n_steps, nj)
     dt = jnp.asarray(dt, system.dtype)
 
+    t0 = jnp.asarray(state.time, system.dtype)
+
     def one(carry, _):
-        s, pc, bad, t_bad, depth = carry
+        s, pc, bad, t_bad, depth, k = carry
         tau, pc_new = policy(s.time, s, pc)
         new, d = step_with_depth(system, s, jnp.asarray(tau, system.dtype), dt, method)
+        # The clock is t0 + k·dt from an integer step count, not a running sum: summing dt in
+        # float32 drifts by ~n·ulp(t) (a few steps over 15 s at dt = 0.5 ms), which would
+        # shift every phase switch of the gait.
+        k = k + 1
+        new = eqx.tree_at(lambda x: x.time, new, t0 + k.astype(system.dtype) * dt)
         ok = _is_ok(system, new) & ~bad
         s = jax.tree_util.tree_map(lambda a, b: jnp.where(ok, a, b), new, s)
         t_bad = jnp.where(bad | ok, t_bad, new.time)
         depth = jnp.where(bad, depth, jnp.maximum(depth, d))
-        return (s, pc_new, bad | ~ok, t_bad, depth), None
+        return (s, pc_new, bad | ~ok, t_bad, depth, k), None
 
     def block(carry, _):
         carry, _ = jax.lax.scan(one, carry, None, length=stride)
@@ -264,7 +271,7 @@ def simulate(
         block = jax.checkpoint(block)
 
     f = system.dtype
-    init = (state, policy.init(state), jnp.array(False), jnp.array(jnp.inf, f), jnp.zeros((), f))
-    (final, carry, bad, t_bad, depth), states = jax.lax.scan(block, init, None, length=n_steps // stride)
+    init = (state, policy.init(state), jnp.array(False), jnp.array(jnp.inf, f), jnp.zeros((), f), jnp.zeros((), jnp.int32))
+    (final, carry, bad, t_bad, depth, _), states = jax.lax.scan(block, init, None, length=n_steps // stride)
     return Trajectory(states=states, final=final, blew_up=bad, blowup_time=t_bad, max_depth=depth, carry=carry)
 

@@ -130,7 +130,7 @@ def save_gif(system: System, states, path, fps: int = 20, max_frames: int = 200)
     label = ax.text(0.01, 0.92, "", transform=ax.transAxes)
 
     def update(k):
-        for p, poly in zip(patches, outl[k]):
+        for p, poly in zip(patches, outl[k], strict=True):
             p.set_xy(poly)
         label.set_text(f"t = {t[k]:.2f} s")
         return patches + [label]

@@ -87,3 +87,28 @@ def body_inertia(mass: Float[Array, ""], inertia_com: Float[Array, "3 3"]) -> Fl
     """Spatial inertia of a rigid body about its centre of mass, in its own frame."""
     z = jnp.zeros_like(inertia_com)
     return jnp.block([[inertia_com, z], [z, mass * jnp.eye(3, dtype=inertia_com.dtype)]])
+
+
+def spd_solve(A: Float[Array, "n n"], b: Float[Array, " n"]) -> Float[Array, " n"]:
+    """Solve ``A x = b`` for a small symmetric positive-definite ``A`` by an unrolled
+    Cholesky factorisation ``A = L Lᵀ`` and two triangular substitutions.
+
+    Written as scalar arithmetic over the static size so that, under ``vmap``, every
+    candidate runs the same elementwise code: ``jnp.linalg.solve`` (pivoted LU through a
+    LAPACK call and XLA's blocked triangular solve) gave different last bits to different
+    lanes of one batch, which the chaotic rollout amplifies into different gaits.
+    """
+    n = A.shape[-1]
+    L = [[None] * n for _ in range(n)]
+    for j in range(n):
+        d = A[j, j] - sum(L[j][k] * L[j][k] for k in range(j))
+        L[j][j] = jnp.sqrt(d)
+        for i in range(j + 1, n):
+            L[i][j] = (A[i, j] - sum(L[i][k] * L[j][k] for k in range(j))) / L[j][j]
+    y = [None] * n
+    for i in range(n):
+        y[i] = (b[i] - sum(L[i][k] * y[k] for k in range(i))) / L[i][i]
+    x = [None] * n
+    for i in reversed(range(n)):
+        x[i] = (y[i] - sum(L[k][i] * x[k] for k in range(i + 1, n))) / L[i][i]
+    return jnp.stack(x)

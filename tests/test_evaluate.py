@@ -1,5 +1,7 @@
 """Batched evaluation: batch-size/position independence, blow-up flagging, caching, bad input."""
 
+import pathlib
+
 import jax.numpy as jnp
 import numpy as np
 import pytest
@@ -12,6 +14,7 @@ from snakejax.objective import ObjectiveConfig, Outcome
 
 SHORT = ObjectiveConfig(gait=GaitConfig(march_time=0.4, max_pause=0.2), n_cycles=1)
 FIELDS = list(Outcome.__dataclass_fields__)
+ROOT = pathlib.Path(__file__).resolve().parents[1]
 
 
 def _candidates():
@@ -79,3 +82,20 @@ def test_bad_input_raises_value_error():
         evaluate(theta, config=SHORT, chunk_size=0)
     with pytest.raises(ValueError, match="no candidates"):
         evaluate(np.zeros((0, 28)), config=SHORT)
+
+
+def test_lanes_of_a_chunk_agree_bit_for_bit_over_a_chaotic_horizon():
+    """Lanes 8–15 of a 16-wide chunk once rounded differently from lanes 0–7 (a batched
+    ``jnp.linalg.solve``); over three cycles the chaotic rollout turned that into 4.58 vs
+    4.63 length units for this very controller and batch.  Every lane must now agree."""
+    import jax
+
+    theta = np.asarray(sj.load_controller(ROOT / "docs" / "controllers" / "default_seed0.json").params)
+    others = np.asarray(ControllerLayout().sample(jax.random.PRNGKey(1), (16,), dtype=jnp.float32))
+    cfg = ObjectiveConfig(gait=GaitConfig(march_time=1.0), n_cycles=3)
+    kw = dict(config=cfg, dtype=jnp.float32)
+    alone = np.asarray(evaluate(theta[None], **kw).distance)[0]
+    for pos in (0, 8):
+        batch = others.copy()
+        batch[pos] = theta
+        np.testing.assert_array_equal(np.asarray(evaluate(batch, **kw).distance)[pos], alone, err_msg=f"lane {pos}")

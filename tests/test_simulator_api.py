@@ -97,7 +97,7 @@ def test_vmap_over_programs_states_and_parameters_matches_loop():
     s0 = sj.initial_state(system)
     amps = jnp.array([0.0, 10.0, 25.0])
     batched = jax.jit(jax.vmap(lambda a: _final_x(system, s0, a)))(amps)
-    for a, b in zip(amps, batched):
+    for a, b in zip(amps, batched, strict=True):
         assert float(_final_x(system, s0, a)) == pytest.approx(float(b), abs=1e-12)
     # Over model / terrain parameters: a stack of systems with different slope and stiffness.
     systems = jax.vmap(
@@ -166,3 +166,16 @@ def test_gradient_finite_at_rest_state():
 
     g = jax.grad(f)(jnp.zeros(6))
     assert np.all(np.isfinite(np.asarray(g)))
+
+
+def test_float32_clock_does_not_drift():
+    """The clock is t0 + k·dt from a step counter: summing dt = 0.5 ms in float32 would be
+    ~6 ms (12 steps) late after 10 s, enough to drop the objective's last gait cycle."""
+    spec = sj.WormSpec(n_segments=2, n_muscles=1)
+    system = sj.make_system(spec, dtype=jnp.float32)
+    n, dt = 20000, 5e-4
+    traj = jax.jit(lambda s: sj.simulate(system, s, jnp.zeros((n, spec.n_joints), jnp.float32), dt, n, stride=n))(
+        sj.initial_state(system)
+    )
+    assert traj.final.time.dtype == jnp.float32
+    assert abs(float(traj.final.time) - n * dt) <= 2e-6

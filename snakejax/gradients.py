@@ -1,0 +1,341 @@
+"""Gradients of the objective with respect to the 3N+1 controller parameters.
+
+The objective (:func:`snakejax.objective.rollout`) is a scan of ``n_steps`` simulator steps;
+its value is one scalar of the :class:`~snakejax.objective.Outcome` (the smooth ``surrogate``
+by default, or ``score``, ``speed``, ``distance``) and the parameters are the flat
+controller vector θ (``ControllerLayout.n_params`` = 28 for the default worm).  Two ways to
+differentiate it:
+
+* **reverse mode** (``mode="reverse"``): one backward sweep gives all 28 partials.  The
+  backward pass needs the forward trajectory; with ``checkpoint_every=k`` only the state at
+  every k-th step is stored and each block of k steps is recomputed on the way back, so
+  memory is O(n/k + k) states instead of O(n) (``"auto"`` picks k ≈ √n) for about one
+  extra forward pass of compute.
+* **forward mode** (``mode="forward"``): the 28 tangent directions are pushed alongside
+  the forward pass (``jax.jvp`` vmapped over the basis, i.e. ``jax.jacfwd``); the primal is
+  computed once, memory does not grow with n, and the cost grows with the 28 directions.
+
+Which is cheaper is measured, not assumed: ``experiments/gradient_cost.py`` times both on
+the worm and reads the compiled programs' memory (``jit(...).lower(...).compile()
+.memory_analysis()``, XLA's temporary buffers).  On the 2-core CPU it was written on
+(float32, dt = 2 ms, smooth PD gait; ``results/gradient_cost/cost.json``), in forward
+passes of the same batch, and temporary memory:
+
+===================================  =================  =================  ================
+horizon (steps, batch)               reverse, plain     reverse, k = √n    forward, 28 dirs
+===================================  =================  =================  ================
+0.8 s: 1 cycle (404 steps, 8)        5.8×, 77 MiB       6.1×, 4.3 MiB      20.3×, 2.8 MiB
+15 s: the original's (7508, 1)       5.4×, 177 MiB      5.2×, 2.2 MiB      20.8×, 0.4 MiB
+===================================  =================  =================  ================
+
+so **reverse mode with checkpointing** is the default (:data:`DEFAULT_MODE`): about as fast
+as plain reverse mode (the recomputation is one extra forward pass, partly paid back by
+the smaller working set), ~4× cheaper than forward mode over 28 directions, and its memory
+stays at a few MiB over the full 15-s horizon where plain reverse mode needs 177 MiB per
+rollout.  :data:`REVERSE_COST` / :data:`FORWARD_COST` hold the measured ratios; budgets in
+simulated steps charge a value-and-gradient at that many forward passes
+(:class:`snakejax.optimize.CostModel`; ``experiments/gradient_vs_annealing.py`` re-measures
+the ratio on its own compiled programs).  The ratio depends on the batch (forward passes
+vectorise over a batch better than backward passes do on a CPU).
+
+Kinks in the period: the tent basis interpolates the node values linearly in the phase
+t/T, so at each simulated step the torque has a kink in T wherever that step's phase crosses
+a node.  The objective is therefore only piecewise smooth in the period, with kinks every
+~1e-4 s of T on a 0.2-s horizon (more often on longer ones): the derivative with respect to
+T is exact between kinks but jumps by O(1) across them, and a period whose nodes fall on
+sample times (e.g. T = 0.45 s at dt = 2 ms) sits exactly on one.  The weights enter the
+torque linearly and have no such kinks.
+
+Chaos: the rollouts are chaotic over the default 15-s, 3-cycle horizon (a finite-time
+Lyapunov exponent of ≈ 4–5 /s while marching), so these gradients are *exact* derivatives
+of a function that is smooth only on a scale that shrinks like e^(−λT); over ≤ 0.5 s they
+match finite differences (``tests/test_gradients.py``), over the full horizon they are
+enormous and uninformative.  ``experiments/gradient_vs_annealing.py`` measures where the
+cross-over lies; :mod:`snakejax.smoothing` gives the smoothed alternative.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import time
+from typing import Callable
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jaxtyping import Array, ArrayLike, Float
+
+from .controller import ControllerLayout
+from .model import System
+from .objective import ObjectiveConfig, Outcome, rollout
+
+MODES = ("reverse", "forward")
+TARGETS = ("surrogate", "score", "speed", "distance")
+
+DEFAULT_MODE = "reverse"
+"""Gradient mode used when none is given; chosen by ``experiments/gradient_cost.py``."""
+
+REVERSE_COST = 5.6
+"""Measured cost of one reverse-mode (checkpointed) value-and-gradient, in forward passes
+of the same rollout (median over the settings of ``experiments/gradient_cost.py``)."""
+
+FORWARD_COST = 20.6
+"""Measured cost of one forward-mode (28-tangent) value-and-gradient, in forward passes."""
+
+
+def mode_cost(mode: str) -> float:
+    """The measured cost of a value-and-gradient in ``mode``, in forward passes."""
+    _check_mode(mode)
+    return REVERSE_COST if mode == "reverse" else FORWARD_COST
+
+
+def _check_mode(mode):
+    if mode not in MODES:
+        raise ValueError(f"gradient mode must be one of {MODES}, got {mode!r}")
+
+
+def auto_checkpoint(n_steps: int) -> int:
+    """Block length k ≈ √n that minimises the O(n/k + k) stored states."""
+    if not isinstance(n_steps, (int, np.integer)) or n_steps < 1:
+        raise ValueError(f"n_steps must be a positive integer, got {n_steps!r}")
+    return max(1, int(math.isqrt(int(n_steps))))
+
+
+def value_and_grad(
+    fn: Callable, theta: Float[ArrayLike, " P"], *, mode: str | None = None, has_aux: bool = False
+):
+    """Value and gradient of a scalar function of a flat vector.
+
+    Args:
+        fn: ``θ (P,) -> scalar`` (or ``-> (scalar, aux)`` with ``has_aux``).
+        theta: (P,) point.
+        mode: ``"reverse"`` (``jax.value_and_grad``) or ``"forward"`` (one ``jax.jvp`` per
+            basis direction, vmapped; the primal is computed once).  Default
+            :data:`DEFAULT_MODE`.
+        has_aux: ``fn`` returns ``(value, aux)``.
+
+    Returns:
+        ``(value, grad)`` or, with ``has_aux``, ``((value, aux), grad)``; grad is (P,).
+    """
+    mode = DEFAULT_MODE if mode is None else mode
+    _check_mode(mode)
+    theta = jnp.asarray(theta)
+    if theta.ndim != 1:
+        raise ValueError(f"value_and_grad expects a flat (P,) parameter vector, got shape {theta.shape}")
+    if mode == "reverse":
+        return jax.value_and_grad(fn, has_aux=has_aux)(theta)
+    basis = jnp.eye(theta.shape[0], dtype=theta.dtype)
+    if has_aux:
+        def one(v):
+            value, tangent, aux = jax.jvp(fn, (theta,), (v,), has_aux=True)
+            return value, tangent, aux
+
+        value, grad, aux = jax.vmap(one, out_axes=(None, 0, None))(basis)
+        return (value, aux), grad
+    value, grad = jax.vmap(lambda v: jax.jvp(fn, (theta,), (v,)), out_axes=(None, 0))(basis)
+    return value, grad
+
+
+def objective(
+    system: System,
+    dt: Float[ArrayLike, ""],
+    n_steps: int,
+    layout: ControllerLayout | None = None,
+    config: ObjectiveConfig | None = None,
+    *,
+    target: str = "surrogate",
+    checkpoint_every: int | str | None = None,
+) -> Callable[[Float[Array, " P"]], tuple[Float[Array, ""], Outcome]]:
+    """The objective as a function ``θ (P,) -> (value, Outcome)`` (for ``has_aux=True``).
+
+    Args:
+        system, dt, n_steps, layout, config: as :func:`snakejax.objective.rollout`.
+        target: which :class:`~snakejax.objective.Outcome` field is the value: one of
+            :data:`TARGETS` (``"surrogate"``, default, is the one to differentiate: ``score``
+            jumps to 0 when the worm falls).
+        checkpoint_every: ``None`` (store every step), an int k, or ``"auto"`` (k ≈ √n).
+    """
+    if target not in TARGETS:
+        raise ValueError(f"target must be one of {TARGETS}, got {target!r}")
+    if checkpoint_every == "auto":
+        checkpoint_every = auto_checkpoint(n_steps)
+    elif checkpoint_every is not None and (not isinstance(checkpoint_every, (int, np.integer)) or checkpoint_every < 1):
+        raise ValueError(f"checkpoint_every must be None, 'auto' or a positive integer, got {checkpoint_every!r}")
+
+    def fn(theta):
+        out = rollout(system, theta, dt, n_steps, layout=layout, config=config, checkpoint_every=checkpoint_every)
+        return getattr(out, target), out
+
+    return fn
+
+
+def rollout_value_and_grad(
+    system: System,
+    theta: Float[ArrayLike, " P"],
+    dt: Float[ArrayLike, ""],
+    n_steps: int,
+    layout: ControllerLayout | None = None,
+    config: ObjectiveConfig | None = None,
+    *,
+    target: str = "surrogate",
+    mode: str | None = None,
+    checkpoint_every: int | str | None = "auto",
+) -> tuple[Outcome, Float[Array, " P"]]:
+    """Roll out θ and differentiate one of its outcomes with respect to θ.
+
+    Traceable and vmappable over θ (and over ``system``'s leaves and ``dt``).
+
+    Args:
+        system, theta, dt, n_steps, layout, config: as :func:`snakejax.objective.rollout`.
+        target: the differentiated :class:`~snakejax.objective.Outcome` field (default the
+            smooth ``surrogate``; use ``GaitConfig(pause="pd", switching="smooth")`` so the
+            whole rollout is smooth in θ).
+        mode: ``"reverse"`` or ``"forward"`` (default :data:`DEFAULT_MODE`).
+        checkpoint_every: reverse mode only (forward mode stores nothing): block length of
+            the checkpointed backward pass; ``"auto"`` (default) is ≈ √n, ``None`` stores
+            every step.
+
+    Returns:
+        ``(outcome, grad)``: the full :class:`~snakejax.objective.Outcome` and
+        ``d outcome.<target> / dθ`` (P,), in target units per parameter unit (weights are
+        dimensionless, the period is in s).
+    """
+    mode = DEFAULT_MODE if mode is None else mode
+    _check_mode(mode)
+    fn = objective(
+        system,
+        dt,
+        n_steps,
+        layout,
+        config,
+        target=target,
+        checkpoint_every=checkpoint_every if mode == "reverse" else None,
+    )
+    (_, out), grad = value_and_grad(fn, jnp.asarray(theta, system.dtype), mode=mode, has_aux=True)
+    return out, grad
+
+
+# -- measurement ------------------------------------------------------------------------------
+
+
+@dataclasses.dataclass(frozen=True)
+class CostRecord:
+    """One measured program (a batch of rollouts, or their value-and-gradient).
+
+    Attributes:
+        name: ``"value"``, ``"reverse"``, ``"reverse-checkpoint"`` or ``"forward"``.
+        n_steps: simulated steps per rollout; batch: rollouts per call.
+        checkpoint_every: block length of the checkpointed reverse pass (else None).
+        seconds: median wall time of one call (s), after compilation.
+        compile_seconds: lowering + compilation time (s).
+        ratio: ``seconds`` / the value-only program's ``seconds`` (forward passes).
+        temp_bytes: XLA's temporary buffer size for the program (bytes).
+        peak_bytes: XLA's ``peak_memory_in_bytes``, where the backend reports one (else
+            None); the CPU backend reports only a few KiB here, so compare ``temp_bytes``.
+    """
+
+    name: str
+    n_steps: int
+    batch: int
+    checkpoint_every: int | None
+    seconds: float
+    compile_seconds: float
+    ratio: float
+    temp_bytes: int
+    peak_bytes: int | None
+
+    def as_dict(self) -> dict:
+        return dataclasses.asdict(self)
+
+
+def _timed(fn, args, repeats):
+    t0 = time.perf_counter()
+    compiled = jax.jit(fn).lower(*args).compile()
+    t_compile = time.perf_counter() - t0
+    jax.block_until_ready(compiled(*args))  # warm-up
+    times = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        jax.block_until_ready(compiled(*args))
+        times.append(time.perf_counter() - t0)
+    mem = compiled.memory_analysis()
+    temp = int(getattr(mem, "temp_size_in_bytes", 0) or 0) if mem is not None else 0
+    peak = getattr(mem, "peak_memory_in_bytes", None) if mem is not None else None
+    return float(np.median(times)), t_compile, temp, (int(peak) if peak else None)
+
+
+def measure_cost(
+    system: System,
+    thetas: Float[ArrayLike, "B P"],
+    dt: float,
+    n_steps: int,
+    layout: ControllerLayout | None = None,
+    config: ObjectiveConfig | None = None,
+    *,
+    target: str = "surrogate",
+    checkpoint_every: int | str = "auto",
+    programs: tuple[str, ...] = ("value", "reverse", "reverse-checkpoint", "forward"),
+    repeats: int = 3,
+) -> list[CostRecord]:
+    """Time and size the value-only and the value-and-gradient programs on a batch.
+
+    Each program is ``jit(vmap(...))`` over the B candidates in ``thetas``; the value-only
+    program is always measured first and is the unit of ``ratio``.
+
+    Returns:
+        One :class:`CostRecord` per program, in the order of ``programs``.
+    """
+    known = ("value", "reverse", "reverse-checkpoint", "forward")
+    for p in programs:
+        if p not in known:
+            raise ValueError(f"unknown program {p!r}; choose from {known}")
+    if not isinstance(repeats, int) or repeats < 1:
+        raise ValueError(f"repeats must be a positive integer, got {repeats!r}")
+    thetas = jnp.asarray(thetas, system.dtype)
+    if thetas.ndim != 2:
+        raise ValueError(f"thetas must have shape (B, P), got {thetas.shape}")
+    k = auto_checkpoint(n_steps) if checkpoint_every == "auto" else int(checkpoint_every)
+
+    def value(th):
+        return jax.vmap(lambda t: getattr(rollout(system, t, dt, n_steps, layout, config), target))(th)
+
+    def grad(mode, ck):
+        def f(th):
+            return jax.vmap(
+                lambda t: rollout_value_and_grad(
+                    system, t, dt, n_steps, layout, config, target=target, mode=mode, checkpoint_every=ck
+                )[1]
+            )(th)
+
+        return f
+
+    builders = {
+        "value": (value, None),
+        "reverse": (grad("reverse", None), None),
+        "reverse-checkpoint": (grad("reverse", k), k),
+        "forward": (grad("forward", None), None),
+    }
+    order = ["value"] + [p for p in programs if p != "value"]
+    measured = {}
+    for name in order:
+        fn, ck = builders[name]
+        measured[name] = (_timed(fn, (thetas,), repeats), ck)
+    base = measured["value"][0][0]
+    records = []
+    for name in programs:
+        (sec, comp, temp, peak), ck = measured[name]
+        records.append(
+            CostRecord(
+                name=name,
+                n_steps=int(n_steps),
+                batch=int(thetas.shape[0]),
+                checkpoint_every=ck,
+                seconds=sec,
+                compile_seconds=comp,
+                ratio=sec / base,
+                temp_bytes=temp,
+                peak_bytes=peak,
+            )
+        )
+    return records
