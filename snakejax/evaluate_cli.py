@@ -1,6 +1,7 @@
 """``snakejax evaluate``: score one controller with the original's objective.
 
-    snakejax evaluate --controller lee2009|PATH.json [--slope S] [--friction MU] [--dt DT] [--json]
+    snakejax evaluate --controller lee2009|PATH.json [--slope S] [--friction MU] [--dt DT]
+        [--nudges K [--nudge-scale 1e-6] [--nudge-seed 0]] [--json]
 
 Prints the score and diagnostics; with ``--json``, exactly one JSON object on stdout with
 the keys ``controller, slope, friction, dt, n_steps, score, speed, body_lengths_per_s,
@@ -8,6 +9,12 @@ distance, time, max_roll_deg, fell, blew_up, completed`` (speed in length units/
 that blew up prints ``blew_up: true`` with ``score``, ``speed``, ``body_lengths_per_s`` and
 ``distance`` as ``null`` and exits with status 1.  Bad input (unknown preset, missing or
 corrupt file, invalid numbers) exits with status 2 and a message on stderr.
+
+The objective is chaotic over its 15-s horizon, so one score is one draw: ``--nudges K``
+also scores K copies of the controller whose weights are nudged by a relative
+``--nudge-scale`` of each bound's range (Gaussian, seed ``--nudge-seed``) and reports their
+mean, standard deviation, median and range under ``"nudged"`` (blown-up copies are counted
+and left out of the statistics).
 """
 
 from __future__ import annotations
@@ -26,6 +33,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--slope", type=float, default=0.0, help="plane slope ratio, rise per unit length (default 0)")
     parser.add_argument("--friction", type=float, default=None, help="Coulomb friction coefficient (default 1.0)")
     parser.add_argument("--dt", type=float, default=DEFAULT_DT, help=f"simulation step in s (default {DEFAULT_DT:g})")
+    parser.add_argument("--nudges", type=int, default=0,
+                        help="also score K nudged copies and report their spread (chaos; default 0)")
+    parser.add_argument("--nudge-scale", type=float, default=1e-6,
+                        help="nudge std as a fraction of each bound's range (default 1e-6)")
+    parser.add_argument("--nudge-seed", type=int, default=0)
     parser.add_argument("--json", action="store_true", help="print one JSON object instead of text")
 
 
@@ -44,6 +56,10 @@ def run(args: argparse.Namespace) -> int:
         raise ValueError(f"--dt must be positive, got {args.dt!r}")
     if args.friction is not None and not (math.isfinite(args.friction) and args.friction >= 0):
         raise ValueError(f"--friction must be finite and >= 0, got {args.friction!r}")
+    if args.nudges < 0:
+        raise ValueError(f"--nudges must be >= 0, got {args.nudges!r}")
+    if not (math.isfinite(args.nudge_scale) and args.nudge_scale > 0):
+        raise ValueError(f"--nudge-scale must be positive and finite, got {args.nudge_scale!r}")
     friction = float(ContactParams().friction) if args.friction is None else args.friction
     config = ObjectiveConfig()
     outcome = evaluate(
@@ -72,6 +88,22 @@ def run(args: argparse.Namespace) -> int:
         "blew_up": rec["blew_up"],
         "completed": rec["completed"],
     }
+    if args.nudges:
+        lo, hi = saved.layout.bounds()
+        rng = np.random.default_rng(args.nudge_seed)
+        theta = np.asarray(saved.params, float)
+        copies = np.clip(theta + args.nudge_scale * (hi - lo) * rng.standard_normal((args.nudges, theta.size)), lo, hi)
+        nudged = evaluate(copies, spec=saved.spec, layout=saved.layout, slope=args.slope, friction=friction,
+                          dt=args.dt, config=config)
+        ok = ~np.asarray(nudged.blew_up)
+        sc = np.asarray(nudged.score, float)[ok]
+        result["nudged"] = {
+            "count": int(args.nudges), "scale": args.nudge_scale, "seed": args.nudge_seed,
+            "blew_up": int((~ok).sum()), "fell": int(np.asarray(nudged.fell)[ok].sum()),
+            "mean": float(sc.mean()) if sc.size else None, "std": float(sc.std()) if sc.size else None,
+            "median": float(np.median(sc)) if sc.size else None,
+            "min": float(sc.min()) if sc.size else None, "max": float(sc.max()) if sc.size else None,
+        }
     if args.json:
         print(json.dumps(result))
     else:
@@ -89,4 +121,8 @@ def run(args: argparse.Namespace) -> int:
             print(f"max roll            {result['max_roll_deg']:.3g} deg  (fell: {result['fell']})")
             if not result["completed"]:
                 print("warning: the horizon ended before all cycles completed")
+        nd = result.get("nudged")
+        if nd and nd["mean"] is not None:
+            print(f"nudged ×{nd['count']} ({nd['scale']:g})  mean {nd['mean']:.4g} ± {nd['std']:.3g}  median "
+                  f"{nd['median']:.4g}  range [{nd['min']:.4g}, {nd['max']:.4g}]  fell {nd['fell']}, blew up {nd['blew_up']}")
     return 1 if result["blew_up"] else 0

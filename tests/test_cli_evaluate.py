@@ -35,6 +35,12 @@ def test_evaluate_preset_json_text_and_file(capsys, tmp_path):
     text = capsys.readouterr().out
     assert "score" in text and "body lengths / s" in text and f"{res['speed']:.6g}" in text
 
+    # Nudged copies: the chaos spread is reported beside the nominal score (same compiled chunk).
+    rc, nud = _json(capsys, ["evaluate", "--controller", "lee2009", "--nudges", "3", "--json"])
+    nd = nud["nudged"]
+    assert rc == 0 and nud["score"] == res["score"] and nd["count"] == 3 and nd["scale"] == 1e-6
+    assert nd["blew_up"] == 0 and nd["min"] <= nd["median"] <= nd["max"] and nd["std"] >= 0
+
 
 def test_evaluate_bad_input(capsys, tmp_path):
     bad = tmp_path / "bad.json"
@@ -45,6 +51,8 @@ def test_evaluate_bad_input(capsys, tmp_path):
         (["--controller", "lee2010"], "unknown controller"),
         (["--controller", "lee2009", "--dt", "0"], "--dt"),
         (["--controller", "lee2009", "--friction", "-1"], "--friction"),
+        (["--controller", "lee2009", "--nudges", "-2"], "--nudges"),
+        (["--controller", "lee2009", "--nudges", "2", "--nudge-scale", "nan"], "--nudge-scale"),
     ]:
         assert main(["evaluate", *argv, "--json"]) == 2
         captured = capsys.readouterr()
