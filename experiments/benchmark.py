@@ -3,7 +3,12 @@
 Measures, in one run so that ratios are meaningful on a shared machine:
 
 * snakejax forward throughput in candidate-steps/s for a batch of worms under open-loop
-  travelling-wave torques (float32 and float64), compile time, peak temporary memory;
+  travelling-wave torques (float32 and float64), compile time, peak temporary memory, for
+  two implementations of the same physics: ``"impl": "vmap"`` (the reference per-worm
+  step under ``jax.vmap``) and ``"impl": "soa"`` (:mod:`snakejax.soa`, batch-last
+  structure of arrays);
+* the reverse-mode gradient cost of an SoA rollout (``rollout_soa`` surrogate with
+  ``jax.checkpoint`` blocks) relative to its forward pass;
 * the cost of a gradient of a short-horizon rollout relative to its forward pass, in
   reverse mode (with and without checkpointing) and forward mode (jvp over 28 directions);
 * MuJoCo (``mujoco.rollout``, Euler integrator, ground contact) with 1 and 2 threads on the
@@ -15,8 +20,9 @@ Usage::
 
     python experiments/benchmark.py [--quick] [--json] [--out results/benchmark]
 
-``--quick`` (< 2 min) measures batch 4096 float32 forward, one gradient, and MuJoCo with 2
-threads.  ``--json`` prints one JSON object ``{"machine": ..., "results": [...]}``.
+``--quick`` (< 2 min) measures batch 4096 float32 forward (both implementations), the
+SoA gradient ratio, and MuJoCo with 2 threads.  Ratios against MuJoCo are printed from
+numbers measured in the same run (the machine may be shared).  ``--json`` prints one JSON object ``{"machine": ..., "results": [...]}``.
 """
 
 from __future__ import annotations
@@ -37,6 +43,7 @@ import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
 
 import snakejax as sj  # noqa: E402
+from snakejax import soa  # noqa: E402
 from snakejax.controller import ControllerLayout, lee2009  # noqa: E402
 from snakejax.gait import GaitConfig  # noqa: E402
 from snakejax.mjcf import worm_mjcf  # noqa: E402
@@ -86,6 +93,7 @@ def snakejax_forward(batch, dtype, n_steps, dt):
     secs = _timeit(compiled, amps, repeats=2)
     return dict(
         engine="snakejax",
+        impl="vmap",
         batch=batch,
         dtype=jnp.dtype(dtype).name,
         mode="forward",
@@ -96,6 +104,84 @@ def snakejax_forward(batch, dtype, n_steps, dt):
         compile_s=compile_s,
         temp_bytes=temp,
     )
+
+
+def soa_forward(batch, dtype, n_steps, dt):
+    """The same workload on the batch-last engine: torques computed per step, batch last."""
+    system = sj.make_system(dtype=dtype)
+    s0 = soa.broadcast_soa(sj.initial_state(system), batch)
+    mm = np.asarray(system.muscle_map)
+    amps = jnp.asarray(np.linspace(10, 30, batch), dtype)
+    lag = np.arange(mm.shape[1]) * PHASE
+
+    def prog(t):  # t (B,) -> (nj, B)
+        muscles = [amps * jnp.sin(2 * jnp.pi * t / PERIOD - float(l)) for l in lag]
+        return jnp.stack([sum(float(mm[j, k]) * muscles[k] for k in range(mm.shape[1]) if mm[j, k]) for j in range(mm.shape[0])])
+
+    fn = jax.jit(lambda s: soa.simulate_soa(system, s, prog, dt, n_steps).final.pos)
+    t0 = time.perf_counter()
+    compiled = fn.lower(s0).compile()
+    compile_s = time.perf_counter() - t0
+    mem = compiled.memory_analysis()
+    temp = getattr(mem, "temp_size_in_bytes", None) if mem is not None else None
+    secs = _timeit(compiled, s0, repeats=2)
+    return dict(
+        engine="snakejax",
+        impl="soa",
+        batch=batch,
+        dtype=jnp.dtype(dtype).name,
+        mode="forward",
+        threads=None,
+        n_steps=n_steps,
+        seconds=secs,
+        candidate_steps_per_s=batch * n_steps / secs,
+        compile_s=compile_s,
+        temp_bytes=temp,
+    )
+
+
+def soa_step_flops(dtype, B=4096):
+    """XLA's FLOP and transcendental estimate for one SoA step, per candidate."""
+    system = sj.make_system(dtype=dtype)
+    s0 = soa.broadcast_soa(sj.initial_state(system), B)
+    fn = jax.jit(lambda s: soa.step(system, s, jnp.zeros((9, B), dtype), 2e-3))
+    ca = fn.lower(s0).compile().cost_analysis()
+    ca = ca[0] if isinstance(ca, (list, tuple)) else ca
+    return float(ca.get("flops", float("nan"))) / B, float(ca.get("bytes accessed", float("nan"))) / B
+
+
+def soa_gradient_cost(batch, dtype, dt):
+    """Reverse-mode d(sum surrogate)/d(thetas) of ``rollout_soa`` (checkpointed) vs its forward pass."""
+    cfg = ObjectiveConfig(gait=GaitConfig(march_time=0.5, max_pause=0.3, pause="pd", switching="smooth"), n_cycles=1)
+    n = int(np.ceil(cfg.max_time / dt)) + 4
+    k = int(np.sqrt(n))
+    n = -(-n // k) * k
+    system = sj.make_system(dtype=dtype)
+    thetas = jnp.asarray(np.repeat(lee2009()[None], batch, 0), dtype)
+    f = lambda th: jnp.sum(soa.rollout_soa(system, th, dt, n, config=cfg, checkpoint_every=k).surrogate)  # noqa: E731
+    fwd = jax.jit(f)
+    rev = jax.jit(jax.grad(f))
+    out = []
+    t_fwd = _timeit(fwd, thetas, repeats=2)
+    for mode, fn in (("forward", fwd), ("reverse_checkpointed", rev)):
+        secs = t_fwd if mode == "forward" else _timeit(fn, thetas, repeats=2)
+        mem = fn.lower(thetas).compile().memory_analysis()
+        out.append(
+            dict(
+                engine="snakejax",
+                impl="soa",
+                batch=batch,
+                dtype=jnp.dtype(dtype).name,
+                mode=mode if mode != "forward" else "rollout_forward",
+                threads=None,
+                n_steps=n,
+                seconds=secs,
+                candidate_steps_per_s=batch * n / secs,
+                cost_vs_forward=secs / t_fwd,
+                temp_bytes=getattr(mem, "temp_size_in_bytes", None) if mem is not None else None,
+            )
+        )
+    return out
 
 
 def step_flops(dtype):
@@ -141,6 +227,7 @@ def gradient_cost(batch, dtype, dt):
         out.append(
             dict(
                 engine="snakejax",
+                impl="vmap",
                 batch=batch,
                 dtype=jnp.dtype(dtype).name,
                 mode=mode,
@@ -221,6 +308,7 @@ def main(argv=None):
     p.add_argument("--out", default="results/benchmark")
     p.add_argument("--steps", type=int, default=None, help="steps per measured rollout")
     p.add_argument("--batches", type=str, default=None, help="comma-separated batch sizes (overrides the mode's)")
+    p.add_argument("--impls", type=str, default="vmap,soa", help="comma-separated snakejax implementations")
     args = p.parse_args(argv)
     dt = sj.DEFAULT_DT
     n_steps = args.steps or (50 if args.quick else 200)
@@ -229,12 +317,20 @@ def main(argv=None):
     if args.batches:
         batches = [int(b) for b in args.batches.split(",")]
     dtypes = [jnp.float32] if args.quick else [jnp.float32, jnp.float64]
+    impls = args.impls.split(",")
     for dtype in dtypes:
         for b in batches:
-            results.append(snakejax_forward(b, dtype, n_steps, dt))
-            print(f"snakejax {jnp.dtype(dtype).name} batch {b}: {results[-1]['candidate_steps_per_s']:.3g} cand-steps/s",
-                  file=sys.stderr)
-    results += gradient_cost(64 if args.quick else 256, jnp.float32, dt)
+            for impl in impls:
+                fwd_fn = snakejax_forward if impl == "vmap" else soa_forward
+                results.append(fwd_fn(b, dtype, n_steps, dt))
+                r = results[-1]
+                print(f"snakejax[{impl}] {jnp.dtype(dtype).name} batch {b}: {r['candidate_steps_per_s']:.3g} "
+                      f"cand-steps/s (compile {r['compile_s']:.1f} s)", file=sys.stderr)
+    if "vmap" in impls and not args.quick:
+        results += gradient_cost(256, jnp.float32, dt)
+    if "soa" in impls:
+        results += soa_gradient_cost(64 if args.quick else 1024, jnp.float32, dt)
+        print(f"snakejax[soa] reverse/forward: {results[-1]['cost_vs_forward']:.2f}x", file=sys.stderr)
     for threads in [2] if args.quick else [1, 2]:
         results.append(mujoco_rollout(256 if args.quick else 1024, threads, n_steps * 4, dt))
         print(f"mujoco {threads} threads: {results[-1]['candidate_steps_per_s']:.3g} steps/s", file=sys.stderr)
@@ -250,22 +346,43 @@ def main(argv=None):
         matmul_peak_flops=peak,
         fraction_of_matmul_peak=flops * best["candidate_steps_per_s"] / peak,
         snakejax_vs_mujoco_2threads=best["candidate_steps_per_s"] / mj2["candidate_steps_per_s"],
+        best_impl=best.get("impl"),
     )
+    for r in fwd:
+        r["vs_mujoco_2threads"] = r["candidate_steps_per_s"] / mj2["candidate_steps_per_s"]
+        summary[f"{r['impl']}_batch{r['batch']}_vs_mujoco_2threads"] = r["vs_mujoco_2threads"]
+    for b in batches:
+        pair = {r["impl"]: r for r in fwd if r["batch"] == b}
+        if "soa" in pair and "vmap" in pair:
+            summary[f"soa_vs_vmap_batch{b}"] = pair["soa"]["candidate_steps_per_s"] / pair["vmap"]["candidate_steps_per_s"]
+    if "soa" in impls:
+        sf, sb = soa_step_flops(jnp.float32)
+        summary["soa_flops_per_candidate_step"] = sf
+        summary["soa_bytes_per_candidate_step"] = sb
+        best_soa = max((r for r in fwd if r["impl"] == "soa"), key=lambda r: r["candidate_steps_per_s"])
+        summary["soa_achieved_gflops"] = sf * best_soa["candidate_steps_per_s"] / 1e9
+        grad = [r for r in results if r.get("impl") == "soa" and r["mode"] == "reverse_checkpointed"]
+        if grad:
+            summary["soa_reverse_vs_forward"] = grad[0]["cost_vs_forward"]
     machine = dict(platform=platform.platform(), processor=platform.processor() or platform.machine(),
                    cpus=os.cpu_count(), jax=jax.__version__)
     out = pathlib.Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     doc = dict(machine=machine, summary=summary, results=results)
     (out / "benchmark.json").write_text(json.dumps(doc, indent=2))
-    lines = ["| engine | mode | dtype | batch | threads | candidate-steps/s | vs forward |", "|---|---|---|---|---|---|---|"]
+    lines = ["| engine | impl | mode | dtype | batch | threads | candidate-steps/s | vs forward | vs MuJoCo 2 thr |",
+             "|---|---|---|---|---|---|---|---|---|"]
     for r in results:
         cps = r.get("candidate_steps_per_s")
         cps_s = "n/a" if cps is None else f"{cps:,.0f}"
         ratio = r.get("cost_vs_forward")
         ratio_s = "" if ratio is None else f"{ratio:.2f}x"
         threads = r.get("threads") or ""
+        vs = r.get("vs_mujoco_2threads")
+        vs_s = "" if vs is None else f"{vs:.2f}x"
         lines.append(
-            f"| {r['engine']} | {r['mode']} | {r['dtype']} | {r['batch']} | {threads} | {cps_s} | {ratio_s} |"
+            f"| {r['engine']} | {r.get('impl', '')} | {r['mode']} | {r['dtype']} | {r['batch']} | {threads} | {cps_s} "
+            f"| {ratio_s} | {vs_s} |"
         )
     (out / "benchmark.md").write_text("\n".join(lines) + "\n")
     if args.json:

@@ -17,6 +17,9 @@ Read top-down:
 * :mod:`snakejax.gait` — the march/pause gait policy and its pause controllers.
 * :mod:`snakejax.objective` — the original's objective (forward speed, zero if fallen) and
   its smooth surrogate.
+* :mod:`snakejax.soa` — the same step, rollout and objective written batch-last
+  (structure of arrays, candidates on the last axis): the fast engine behind ``evaluate``.
+* :mod:`snakejax.sharding` — the candidate axis sharded over devices (``jax.sharding``).
 * :mod:`snakejax.evaluate` — batched, cached evaluation of many controllers.
 * :mod:`snakejax.controller_io` — controller JSON files.
 * :mod:`snakejax.evaluate_cli` — the ``snakejax evaluate`` command.
@@ -32,7 +35,7 @@ Read top-down:
 * :mod:`snakejax.chaos` — tangent growth, finite-time Lyapunov exponents, 1-D slices.
 """
 
-from . import chaos, gradients, optimize, smoothing
+from . import chaos, gradients, optimize, sharding, smoothing, soa
 from .controller import ControllerLayout, TentController, lee2009, tent_basis
 from .controller_io import SavedController, load_controller, resolve_controller, save_controller
 from .evaluate import evaluate
@@ -92,7 +95,9 @@ __all__ = [
     "rollout_value_and_grad",
     "save_controller",
     "simulate",
+    "sharding",
     "smoothing",
+    "soa",
     "step",
     "tent_basis",
     "total_energy",

@@ -45,8 +45,18 @@ DEFAULT_DT: float = integrate.DEFAULT_DT
 """Default simulation step (s) for evaluation and ``snakejax evaluate`` (2e-3, the
 simulator's default); change it here to change evaluation only."""
 
-DEFAULT_CHUNK = 16
-"""Candidates per compiled call (the last chunk is padded)."""
+ENGINES = ("soa", "vmap")
+"""``"soa"``: the batch-last structure-of-arrays rollout (:func:`snakejax.soa.rollout_soa`,
+~10× faster on a CPU); ``"vmap"``: ``jax.vmap`` of the reference
+:func:`snakejax.objective.rollout`.  Same physics (agreement to 1e-9 in float64,
+``tests/test_soa.py``); in float32 the chaotic horizon makes their scores differ."""
+
+DEFAULT_ENGINE = "soa"
+
+CHUNKS = {"soa": 64, "vmap": 16}
+"""Candidates per compiled call for each engine (the last chunk is padded)."""
+
+DEFAULT_CHUNK = CHUNKS[DEFAULT_ENGINE]
 
 
 def evaluate_one(
@@ -71,12 +81,22 @@ def evaluate_one(
 
 
 @functools.lru_cache(maxsize=32)
-def compiled_evaluator(spec: WormSpec, layout: ControllerLayout, config: ObjectiveConfig, n_steps: int, dtype: str):
-    """The jitted batched evaluator for one static configuration (cached).
+def compiled_evaluator(
+    spec: WormSpec, layout: ControllerLayout, config: ObjectiveConfig, n_steps: int, dtype: str, engine: str = "vmap"
+):
+    """The jitted batched evaluator for one static configuration and engine (cached).
 
     Returns:
         ``fn(thetas (C, P), slope, contact, dt) -> Outcome`` with (C,) leaves.
     """
+    if engine == "soa":
+        from .soa import rollout_soa
+
+        def batch(thetas, slope, contact, dt):
+            system = make_system(spec, contact=contact, terrain=Plane(slope), dtype=jnp.dtype(dtype))
+            return rollout_soa(system, thetas, dt, n_steps, layout=layout, config=config)
+
+        return jax.jit(batch)
     one = functools.partial(
         evaluate_one, spec=spec, layout=layout, config=config, n_steps=n_steps, dtype=jnp.dtype(dtype)
     )
@@ -92,8 +112,11 @@ def _check_dtype(dtype):
     return f
 
 
-def _prepare(spec, config, layout, dtype, dt, slope, friction, contact, n_steps, chunk_size):
+def _prepare(spec, config, layout, dtype, dt, slope, friction, contact, n_steps, chunk_size, engine):
     """Defaults and boundary checks shared by :func:`evaluate` and :func:`evaluate_trajectory`."""
+    if engine not in ENGINES:
+        raise ValueError(f"engine must be one of {ENGINES}, got {engine!r}")
+    chunk_size = CHUNKS[engine] if chunk_size is None else chunk_size
     spec = WormSpec() if spec is None else spec
     config = ObjectiveConfig() if config is None else config
     layout = ControllerLayout(n_muscles=spec.n_muscles) if layout is None else layout
@@ -116,7 +139,7 @@ def _prepare(spec, config, layout, dtype, dt, slope, friction, contact, n_steps,
     contact = ContactParams() if contact is None else contact
     if friction is not None:
         contact = eqx.tree_at(lambda c: c.friction, contact, jnp.asarray(friction, contact.friction.dtype))
-    return spec, config, layout, f, dt, contact, n_steps
+    return spec, config, layout, f, dt, contact, n_steps, chunk_size
 
 
 def evaluate(
@@ -131,8 +154,9 @@ def evaluate(
     contact: ContactParams | None = None,
     dtype=None,
     n_steps: int | None = None,
-    chunk_size: int = DEFAULT_CHUNK,
+    chunk_size: int | None = None,
     validate: bool = True,
+    engine: str = DEFAULT_ENGINE,
 ) -> Outcome:
     """Score a batch of flat controller vectors.
 
@@ -147,15 +171,16 @@ def evaluate(
         contact: ground-contact constants (default :class:`ContactParams`()).
         dtype: float dtype of the simulation (default JAX's default float).
         n_steps: simulated steps (default :func:`~snakejax.objective.horizon_steps`).
-        chunk_size: candidates per compiled call; results never depend on B, but they do
-            (in the last bits) on ``chunk_size``.
+        chunk_size: candidates per compiled call (default :data:`CHUNKS` of the engine);
+            results never depend on B, but they do (in the last bits) on ``chunk_size``.
         validate: check ``params`` against the layout's bounds (raise ``ValueError``).
+        engine: ``"soa"`` (default, batch-last) or ``"vmap"`` (the reference); see :data:`ENGINES`.
 
     Returns:
         :class:`~snakejax.objective.Outcome` with (B,) leaves ((), for a single vector).
     """
-    spec, config, layout, f, dt, contact, n_steps = _prepare(
-        spec, config, layout, dtype, dt, slope, friction, contact, n_steps, chunk_size
+    spec, config, layout, f, dt, contact, n_steps, chunk_size = _prepare(
+        spec, config, layout, dtype, dt, slope, friction, contact, n_steps, chunk_size, engine
     )
     theta = layout.validate(params) if validate else np.asarray(params)
     single = theta.ndim == 1
@@ -165,7 +190,7 @@ def evaluate(
     B = theta.shape[0]
     if B == 0:
         raise ValueError("params holds no candidates")
-    fn = compiled_evaluator(spec, layout, config, int(n_steps), f.name)
+    fn = compiled_evaluator(spec, layout, config, int(n_steps), f.name, engine)
     pad = (-B) % chunk_size
     theta = np.concatenate([theta, np.repeat(theta[-1:], pad, axis=0)]) if pad else theta
     thetas = jnp.asarray(theta, f)
@@ -208,7 +233,8 @@ def evaluate_trajectory(
     contact: ContactParams | None = None,
     dtype=None,
     n_steps: int | None = None,
-    chunk_size: int = DEFAULT_CHUNK,
+    chunk_size: int | None = None,
+    engine: str = DEFAULT_ENGINE,
 ):
     """Score one controller exactly as :func:`evaluate` does and return its recorded motion.
 
@@ -224,8 +250,8 @@ def evaluate_trajectory(
     from .objective import rollout_trajectory
     from .state import initial_state
 
-    spec, config, layout, f, dt, contact, n_steps = _prepare(
-        spec, config, layout, dtype, dt, slope, friction, contact, n_steps, chunk_size
+    spec, config, layout, f, dt, contact, n_steps, chunk_size = _prepare(
+        spec, config, layout, dtype, dt, slope, friction, contact, n_steps, chunk_size, engine
     )
     theta = layout.validate(params)
     if theta.ndim != 1:
@@ -233,15 +259,27 @@ def evaluate_trajectory(
     k = max(1, int(round(frame_dt / dt)))
     n_steps = -(-int(n_steps) // k) * k
 
-    def one(th, slope_a, contact, dt_a):
-        system = make_system(spec, contact=contact, terrain=Plane(slope_a), dtype=f)
-        return rollout_trajectory(system, th, dt_a, n_steps, k, layout=layout, config=config)
-
     thetas = jnp.asarray(np.repeat(theta[None], chunk_size, axis=0), f)
     slope_a, dt_a = jnp.asarray(slope, f), jnp.asarray(dt, f)
-    outcome, traj = jax.jit(jax.vmap(one, in_axes=(0, None, None, None)))(thetas, slope_a, contact, dt_a)
+    if engine == "soa":
+        from .soa import from_soa, rollout_soa
+
+        def batch(ths, slope_a, contact, dt_a):
+            system = make_system(spec, contact=contact, terrain=Plane(slope_a), dtype=f)
+            outcome, rec = rollout_soa(system, ths, dt_a, n_steps, layout=layout, config=config, record_every=k)
+            return outcome, jax.tree_util.tree_map(lambda x: x[:, 0], from_soa(rec))
+
+        outcome, recorded = jax.jit(batch)(thetas, slope_a, contact, dt_a)
+    else:
+
+        def one(th, slope_a, contact, dt_a):
+            system = make_system(spec, contact=contact, terrain=Plane(slope_a), dtype=f)
+            return rollout_trajectory(system, th, dt_a, n_steps, k, layout=layout, config=config)
+
+        outcome, traj = jax.jit(jax.vmap(one, in_axes=(0, None, None, None)))(thetas, slope_a, contact, dt_a)
+        recorded = jax.tree_util.tree_map(lambda x: x[0], traj.states)
     outcome = jax.tree_util.tree_map(lambda x: x[0], outcome)
     system = make_system(spec, contact=contact, terrain=Plane(slope), dtype=f)
     s0 = initial_state(system)
-    states = jax.tree_util.tree_map(lambda a, b: jnp.concatenate([a[None], b[0]]), s0, traj.states)
+    states = jax.tree_util.tree_map(lambda a, b: jnp.concatenate([a[None], b]), s0, recorded)
     return system, outcome, states

@@ -24,10 +24,10 @@ def _candidates():
     return lee2009(), others
 
 
-@pytest.mark.parametrize("dtype", [jnp.float32, jnp.float64])
-def test_result_independent_of_batch_size_and_position(dtype):
+@pytest.mark.parametrize("engine,dtype", [("soa", jnp.float32), ("soa", jnp.float64), ("vmap", jnp.float32)])
+def test_result_independent_of_batch_size_and_position(engine, dtype):
     theta, others = _candidates()
-    kw = dict(config=SHORT, dtype=dtype, chunk_size=4, slope=0.1, friction=0.8)
+    kw = dict(config=SHORT, dtype=dtype, chunk_size=4, slope=0.1, friction=0.8, engine=engine)
     alone = evaluate(theta[None], **kw)
     first = evaluate(np.concatenate([theta[None], others]), **kw)
     last = evaluate(np.concatenate([others, theta[None]]), **kw)
@@ -46,7 +46,7 @@ def test_result_independent_of_batch_size_and_position(dtype):
     assert len(set(np.asarray(first.distance).tolist())) == 4
     # Same static config, other slope: the compiled function is reused.
     fn = compiled_evaluator(
-        sj.WormSpec(), ControllerLayout(), SHORT, sj.horizon_steps(SHORT, DEFAULT_DT), jnp.dtype(dtype).name
+        sj.WormSpec(), ControllerLayout(), SHORT, sj.horizon_steps(SHORT, DEFAULT_DT), jnp.dtype(dtype).name, engine
     )
     evaluate(theta, **{**kw, "slope": 0.0})
     assert fn._cache_size() == 1
@@ -80,11 +80,14 @@ def test_bad_input_raises_value_error():
         evaluate(theta, config=SHORT, spec=sj.WormSpec(n_muscles=2), layout=ControllerLayout())
     with pytest.raises(ValueError, match="chunk_size"):
         evaluate(theta, config=SHORT, chunk_size=0)
+    with pytest.raises(ValueError, match="engine"):
+        evaluate(theta, config=SHORT, engine="gpu")
     with pytest.raises(ValueError, match="no candidates"):
         evaluate(np.zeros((0, 28)), config=SHORT)
 
 
-def test_lanes_of_a_chunk_agree_bit_for_bit_over_a_chaotic_horizon():
+@pytest.mark.parametrize("engine", ["vmap", "soa"])
+def test_lanes_of_a_chunk_agree_bit_for_bit_over_a_chaotic_horizon(engine):
     """Lanes 8–15 of a 16-wide chunk once rounded differently from lanes 0–7 (a batched
     ``jnp.linalg.solve``); over three cycles the chaotic rollout turned that into 4.58 vs
     4.63 length units for this very controller and batch.  Every lane must now agree."""
@@ -93,7 +96,7 @@ def test_lanes_of_a_chunk_agree_bit_for_bit_over_a_chaotic_horizon():
     theta = np.asarray(sj.load_controller(ROOT / "docs" / "controllers" / "default_seed0.json").params)
     others = np.asarray(ControllerLayout().sample(jax.random.PRNGKey(1), (16,), dtype=jnp.float32))
     cfg = ObjectiveConfig(gait=GaitConfig(march_time=1.0), n_cycles=3)
-    kw = dict(config=cfg, dtype=jnp.float32)
+    kw = dict(config=cfg, dtype=jnp.float32, engine=engine, chunk_size=16)
     alone = np.asarray(evaluate(theta[None], **kw).distance)[0]
     for pos in (0, 8):
         batch = others.copy()
