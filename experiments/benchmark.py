@@ -35,7 +35,24 @@ import platform
 import sys
 import time
 
-import jax
+
+def _devices_from_argv(argv) -> int:
+    """``--devices N`` must act before jax is imported (it sets XLA's host device count)."""
+    for i, a in enumerate(argv):
+        if a == "--devices" and i + 1 < len(argv):
+            return int(argv[i + 1])
+        if a.startswith("--devices="):
+            return int(a.split("=", 1)[1])
+    return 1
+
+
+N_DEVICES = _devices_from_argv(sys.argv[1:])
+if N_DEVICES > 1:
+    os.environ["XLA_FLAGS"] = (
+        os.environ.get("XLA_FLAGS", "") + f" --xla_force_host_platform_device_count={N_DEVICES}"
+    ).strip()
+
+import jax  # noqa: E402
 
 jax.config.update("jax_enable_x64", True)
 
@@ -137,6 +154,48 @@ def soa_forward(batch, dtype, n_steps, dt):
         candidate_steps_per_s=batch * n_steps / secs,
         compile_s=compile_s,
         temp_bytes=temp,
+    )
+
+
+def soa_sharded_forward(batch, dtype, n_steps, dt):
+    """:func:`soa_forward` with the batch sharded over all host devices (``--devices N``):
+    one XLA:CPU program runs its loops on one thread, N devices use N cores."""
+    from snakejax import sharding
+
+    system = sj.make_system(dtype=dtype)
+    mm = np.asarray(system.muscle_map)
+    lag = np.arange(mm.shape[1]) * PHASE
+    (s0, amps), _ = sharding.shard_batch(
+        (soa.broadcast_soa(sj.initial_state(system), batch), jnp.asarray(np.linspace(10, 30, batch), dtype))
+    )
+
+    def run(s, amps):
+        def prog(t):
+            muscles = [amps * jnp.sin(2 * jnp.pi * t / PERIOD - float(l)) for l in lag]
+            return jnp.stack(
+                [sum(float(mm[j, k]) * muscles[k] for k in range(mm.shape[1]) if mm[j, k]) for j in range(mm.shape[0])]
+            )
+
+        return soa.simulate_soa(system, s, prog, dt, n_steps).final.pos
+
+    fn = jax.jit(run)
+    t0 = time.perf_counter()
+    compiled = fn.lower(s0, amps).compile()
+    compile_s = time.perf_counter() - t0
+    secs = _timeit(compiled, s0, amps, repeats=2)
+    return dict(
+        engine="snakejax",
+        impl="soa",
+        batch=batch,
+        dtype=jnp.dtype(dtype).name,
+        mode="forward",
+        threads=len(jax.devices()),
+        devices=len(jax.devices()),
+        n_steps=n_steps,
+        seconds=secs,
+        candidate_steps_per_s=batch * n_steps / secs,
+        compile_s=compile_s,
+        temp_bytes=None,
     )
 
 
@@ -309,6 +368,8 @@ def main(argv=None):
     p.add_argument("--steps", type=int, default=None, help="steps per measured rollout")
     p.add_argument("--batches", type=str, default=None, help="comma-separated batch sizes (overrides the mode's)")
     p.add_argument("--impls", type=str, default="vmap,soa", help="comma-separated snakejax implementations")
+    p.add_argument("--devices", type=int, default=1,
+                   help="also run the SoA engine sharded over N host devices (N cores; set before jax starts)")
     args = p.parse_args(argv)
     dt = sj.DEFAULT_DT
     n_steps = args.steps or (50 if args.quick else 200)
@@ -326,6 +387,11 @@ def main(argv=None):
                 r = results[-1]
                 print(f"snakejax[{impl}] {jnp.dtype(dtype).name} batch {b}: {r['candidate_steps_per_s']:.3g} "
                       f"cand-steps/s (compile {r['compile_s']:.1f} s)", file=sys.stderr)
+            if "soa" in impls and len(jax.devices()) > 1:
+                results.append(soa_sharded_forward(b, dtype, n_steps, dt))
+                r = results[-1]
+                print(f"snakejax[soa, {r['devices']} devices] {jnp.dtype(dtype).name} batch {b}: "
+                      f"{r['candidate_steps_per_s']:.3g} cand-steps/s", file=sys.stderr)
     if "vmap" in impls and not args.quick:
         results += gradient_cost(256, jnp.float32, dt)
     if "soa" in impls:

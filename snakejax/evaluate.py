@@ -96,6 +96,16 @@ def compiled_evaluator(
             system = make_system(spec, contact=contact, terrain=Plane(slope), dtype=jnp.dtype(dtype))
             return rollout_soa(system, thetas, dt, n_steps, layout=layout, config=config)
 
+        devices = jax.devices()
+        if len(devices) > 1:
+            # Several devices (e.g. XLA_FLAGS=--xla_force_host_platform_device_count=2, one per
+            # core): split each chunk's candidates over them.  Every op is per candidate, so
+            # XLA partitions the rollout without communication and the bits do not change.
+            from jax.sharding import Mesh, NamedSharding, PartitionSpec
+
+            mesh = Mesh(np.asarray(devices), ("batch",))
+            rep = NamedSharding(mesh, PartitionSpec())
+            return jax.jit(batch, in_shardings=(NamedSharding(mesh, PartitionSpec("batch", None)), rep, rep, rep))
         return jax.jit(batch)
     one = functools.partial(
         evaluate_one, spec=spec, layout=layout, config=config, n_steps=n_steps, dtype=jnp.dtype(dtype)
@@ -116,7 +126,11 @@ def _prepare(spec, config, layout, dtype, dt, slope, friction, contact, n_steps,
     """Defaults and boundary checks shared by :func:`evaluate` and :func:`evaluate_trajectory`."""
     if engine not in ENGINES:
         raise ValueError(f"engine must be one of {ENGINES}, got {engine!r}")
-    chunk_size = CHUNKS[engine] if chunk_size is None else chunk_size
+    n_dev = len(jax.devices()) if engine == "soa" else 1
+    if chunk_size is None:
+        chunk_size = -(-CHUNKS[engine] // n_dev) * n_dev
+    elif n_dev > 1 and isinstance(chunk_size, (int, np.integer)) and chunk_size % n_dev:
+        raise ValueError(f"chunk_size={chunk_size} must be a multiple of the {n_dev} devices the chunk is split over")
     spec = WormSpec() if spec is None else spec
     config = ObjectiveConfig() if config is None else config
     layout = ControllerLayout(n_muscles=spec.n_muscles) if layout is None else layout

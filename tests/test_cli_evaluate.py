@@ -42,6 +42,11 @@ def test_evaluate_preset_json_text_and_file(capsys, tmp_path):
     assert nd["blew_up"] == 0 and nd["min"] <= nd["median"] <= nd["max"] and nd["std"] >= 0
 
 
+def test_devices_flag_errors_are_named(capsys):
+    assert main(["--devices", "0", "evaluate", "--controller", "lee2009"]) == 2
+    assert "--devices must be >= 1" in capsys.readouterr().err
+
+
 def test_evaluate_bad_input(capsys, tmp_path):
     bad = tmp_path / "bad.json"
     bad.write_text("{ not json")

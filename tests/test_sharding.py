@@ -50,8 +50,16 @@ SCRIPT = textwrap.dedent(
     same_o = all(bool(np.allclose(np.asarray(getattr(o_ref, k)), np.asarray(getattr(o_got, k)), rtol=1e-12,
                                   atol=1e-14, equal_nan=True))
                  for k in ("score", "speed", "time", "max_roll", "fell", "completed"))
+    # snakejax.evaluate splits each chunk over the devices by itself: same bits as one device.
+    from snakejax.evaluate import evaluate
+    # (A different program than evaluate's own, so compared to rounding in float64.)
+    th16 = np.asarray(layout.sample(jax.random.PRNGKey(2), (16,), jnp.float64))
+    e_got = evaluate(th16, spec=spec, config=cfg, dtype=jnp.float64, chunk_size=16)
+    one_dev = jax.jit(lambda t: soa.rollout_soa(system, t, 2e-3, m, config=cfg), device=jax.devices()[0])
+    e_ref = one_dev(jnp.asarray(th16))
+    same_eval = bool(np.allclose(np.asarray(e_got.distance), np.asarray(e_ref.distance), rtol=1e-10, atol=1e-13))
     print(json.dumps(dict(devices=len(jax.devices()), shards=shards, same=same, same_outcome=same_o,
-                          err5=err5, batch=int(got5.final.pos.shape[-1]))))
+                          err5=err5, batch=int(got5.final.pos.shape[-1]), same_eval=same_eval)))
     """
 )
 
@@ -67,6 +75,7 @@ def test_sharded_equals_unsharded_on_two_host_devices():
     assert res["same"], res
     assert res["err5"] < 1e-12, res
     assert res["same_outcome"], res
+    assert res["same_eval"], res
 
 
 def test_padding_helpers():
