@@ -1,11 +1,14 @@
 """Test configuration: float64 available, persistent compilation cache, shared fixtures."""
 
 import os
-import pathlib
 
 import jax
 
 jax.config.update("jax_enable_x64", True)
-_cache = os.environ.get("SNAKEJAX_JAX_CACHE", str(pathlib.Path(__file__).resolve().parents[1] / ".jax_cache"))
-jax.config.update("jax_compilation_cache_dir", _cache)
-jax.config.update("jax_persistent_cache_min_compile_time_secs", 1.0)
+# The persistent compilation cache is opt-in (SNAKEJAX_JAX_CACHE=DIR): it speeds up repeated local
+# runs, but CI starts from nothing, runs the tests in parallel workers (pytest-xdist), and once saw
+# XLA abort while serialising an executable into it late in a long run.
+_cache = os.environ.get("SNAKEJAX_JAX_CACHE")
+if _cache:
+    jax.config.update("jax_compilation_cache_dir", _cache)
+    jax.config.update("jax_persistent_cache_min_compile_time_secs", 1.0)

@@ -50,7 +50,6 @@ def _num(x: str) -> float:
 def test_quick_contact_study_writes_csv_and_figures(tmp_path):
     out = tmp_path / "study"
     env = dict(os.environ)
-    env.setdefault("SNAKEJAX_JAX_CACHE", str(ROOT / ".jax_cache"))  # as conftest.py: reuse compilations
     t0 = time.perf_counter()
     proc = subprocess.run(
         [sys.executable, str(SCRIPT), "--quick", "--out", str(out)],

@@ -86,7 +86,7 @@ def test_bad_input_raises_value_error():
         evaluate(np.zeros((0, 28)), config=SHORT)
 
 
-@pytest.mark.parametrize("engine", ["vmap", "soa"])
+@pytest.mark.parametrize("engine", [pytest.param("vmap", marks=pytest.mark.slow), "soa"])
 def test_lanes_of_a_chunk_agree_bit_for_bit_over_a_chaotic_horizon(engine):
     """Lanes 8–15 of a 16-wide chunk once rounded differently from lanes 0–7 (a batched
     ``jnp.linalg.solve``); over three cycles the chaotic rollout turned that into 4.58 vs

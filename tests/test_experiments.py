@@ -21,7 +21,6 @@ PNG = b"\x89PNG\r\n\x1a\n"
 
 def _run(script: str, *args, timeout=300) -> str:
     env = dict(os.environ)
-    env.setdefault("SNAKEJAX_JAX_CACHE", str(ROOT / ".jax_cache"))
     t0 = time.perf_counter()
     proc = subprocess.run(
         [sys.executable, str(ROOT / "experiments" / script), "--quick", *args],
@@ -135,7 +134,7 @@ def test_sweep_quick_resumes_without_redoing_points(tmp_path):
         assert r["best_score"] == by_id[r["point_id"]]["best_score"]
 
     # Other budget settings in the same folder are refused.
-    env = dict(os.environ, SNAKEJAX_JAX_CACHE=str(ROOT / ".jax_cache"))
+    env = dict(os.environ)
     proc = subprocess.run(
         [sys.executable, str(ROOT / "experiments" / "sweep.py"), "--quick", "--evals", "12", "--out", str(out)],
         cwd=ROOT,

@@ -30,7 +30,6 @@ FIGURES = [
 
 def _run(out, *args, timeout=900):
     env = dict(os.environ)
-    env.setdefault("SNAKEJAX_JAX_CACHE", str(ROOT / ".jax_cache"))
     env["MPLBACKEND"] = "Agg"
     t0 = time.perf_counter()
     proc = subprocess.run([sys.executable, str(SCRIPT), "--quick", "--out", str(out), *args], cwd=ROOT,

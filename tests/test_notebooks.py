@@ -9,7 +9,6 @@ must carry no outputs.
 
 from __future__ import annotations
 
-import os
 import pathlib
 import time
 
@@ -37,7 +36,6 @@ def test_all_four_notebooks_present_and_stripped():
 def test_notebook_runs_at_ci_budget(path, tmp_path, monkeypatch):
     monkeypatch.setenv("SNAKEJAX_NOTEBOOK_BUDGET", "ci")
     monkeypatch.setenv("SNAKEJAX_NOTEBOOK_OUT", str(tmp_path))
-    monkeypatch.setenv("SNAKEJAX_JAX_CACHE", os.environ.get("SNAKEJAX_JAX_CACHE", str(ROOT / ".jax_cache")))
     monkeypatch.setenv("MPLBACKEND", "module://matplotlib_inline.backend_inline")
     nb = nbformat.read(path, as_version=4)
     t0 = time.perf_counter()

@@ -135,12 +135,16 @@ def test_replicas_average_nudged_copies():
         TrainConfig(replicas=0)
 
 
-def test_animate_renders_the_scored_motion(tmp_path, capsys):
+@pytest.mark.slow
+def test_animate_cli_renders_a_gif(tmp_path, capsys):
     gif = tmp_path / "lee.gif"
     assert main(["animate", "lee2009", "--out", str(gif)]) == 0
     with Image.open(gif) as im:
         assert im.n_frames > 50
     assert (tmp_path / "lee.png").exists()
+
+
+def test_the_recorded_motion_is_the_scored_one():
     from snakejax.controller import lee2009
     from snakejax.evaluate import evaluate, evaluate_trajectory
     from snakejax.gait import GaitConfig
