@@ -12,3 +12,19 @@ _cache = os.environ.get("SNAKEJAX_JAX_CACHE")
 if _cache:
     jax.config.update("jax_compilation_cache_dir", _cache)
     jax.config.update("jax_persistent_cache_min_compile_time_secs", 1.0)
+
+
+# The longest files first, so that the two xdist workers (``--dist loadfile``) finish together.
+_LONGEST_FIRST = (
+    "test_notebooks.py",
+    "test_train.py",
+    "test_gradient_vs_annealing.py",
+    "test_soa.py",
+    "test_experiments.py",
+    "test_evaluate.py",
+)
+
+
+def pytest_collection_modifyitems(session, config, items):
+    rank = {name: i for i, name in enumerate(_LONGEST_FIRST)}
+    items.sort(key=lambda item: rank.get(item.path.name, len(rank)))
