@@ -284,26 +284,37 @@ def _rollout(system, theta, dt, n_steps, layout, config, state, checkpoint_every
     completed = carry.done
     end_com = jnp.where(completed, carry.end_com, center_of_mass(system, final))
     end_time = jnp.where(completed, carry.end_time, final.time)
-    # A blow-up after the window closed does not spoil the measurement.
-    blew_up = blew & ~(completed & (t_bad > carry.end_time))
-    elapsed = end_time - state.time
     distance = (end_com - start_com) @ uphill
+    outcome = score_outcome(system, config, distance, end_time - state.time, carry.max_roll_sin, completed,
+                            blew, t_bad, carry.end_time, state.time)
+    return outcome, traj
+
+
+def score_outcome(system: System, config: ObjectiveConfig, distance, elapsed, max_sin, completed, blew, t_bad,
+                  window_end, t0) -> Outcome:
+    """The scoring rule shared by both engines (elementwise: scalars or (B,) arrays).
+
+    ``distance`` along the uphill direction over the ``elapsed`` measured time, the worst
+    ``sin(roll)`` of the window, whether all cycles ``completed``, and the simulator's blow-up
+    flag and time; ``window_end`` is when the last cycle ended and ``t0`` the start time.
+    """
+    f = system.dtype
+    # A blow-up after the window closed does not spoil the measurement.
+    blew_up = blew & ~(completed & (t_bad > window_end))
     speed = distance / jnp.where(elapsed > 0, elapsed, 1.0)
-    max_sin = carry.max_roll_sin
     fell = max_sin > math.sin(config.roll_threshold)
     valid = completed & ~blew_up
     nan = jnp.asarray(jnp.nan, f)
     zero = jnp.zeros((), f)
-    outcome = Outcome(
+    return Outcome(
         score=jnp.where(valid & ~fell, speed, zero),
         surrogate=jnp.where(valid, smooth_score(speed, max_sin, config), zero),
         speed=jnp.where(blew_up, nan, speed),
         body_lengths_per_s=jnp.where(blew_up, nan, speed / system.spec.length),
         distance=jnp.where(blew_up, nan, distance),
-        time=jnp.where(blew_up, t_bad - state.time, elapsed),
+        time=jnp.where(blew_up, t_bad - t0, elapsed),
         max_roll=roll_angle(max_sin),
         fell=fell,
         blew_up=blew_up,
         completed=completed,
     )
-    return outcome, traj

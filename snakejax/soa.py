@@ -61,7 +61,7 @@ from jaxtyping import Array, ArrayLike, Bool, Float
 
 from .controller import ControllerLayout
 from .model import System
-from .objective import ObjectiveConfig, Outcome, roll_angle, smooth_score
+from .objective import ObjectiveConfig, Outcome, score_outcome
 from .state import State
 from .terrain import Plane
 
@@ -1018,26 +1018,9 @@ def rollout_soa(
     uphill = _uphill(geo, start_com[0], start_com[1])
     end_com = jnp.where(completed, c_end, jnp.stack(_com(geo, _Kin(geo, final))))
     end_time = jnp.where(completed, c_end_time, final.time)
-    blew_up = blew & ~(completed & (t_bad > c_end_time))
-    elapsed = end_time - state.time
     distance = jnp.sum((end_com - start_com) * uphill, axis=0)
-    speed = distance / jnp.where(elapsed > 0, elapsed, 1.0)
-    fell = max_sin > math.sin(config.roll_threshold)
-    valid = completed & ~blew_up
-    nan = jnp.asarray(jnp.nan, f)
-    zero = jnp.zeros((), f)
-    outcome = Outcome(
-        score=jnp.where(valid & ~fell, speed, zero),
-        surrogate=jnp.where(valid, smooth_score(speed, max_sin, config), zero),
-        speed=jnp.where(blew_up, nan, speed),
-        body_lengths_per_s=jnp.where(blew_up, nan, speed / system.spec.length),
-        distance=jnp.where(blew_up, nan, distance),
-        time=jnp.where(blew_up, t_bad - state.time, elapsed),
-        max_roll=roll_angle(max_sin),
-        fell=fell,
-        blew_up=blew_up,
-        completed=completed,
-    )
+    outcome = score_outcome(system, config, distance, end_time - state.time, max_sin, completed, blew, t_bad,
+                            c_end_time, state.time)
     return outcome if record_every is None else (outcome, records)
 
 
