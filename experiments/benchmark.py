@@ -123,18 +123,24 @@ def snakejax_forward(batch, dtype, n_steps, dt):
     )
 
 
+def soa_wave_program(system, amps):
+    """The travelling wave of :func:`wave_torques` as a batch-last program ``t (B,) -> (nj, B)``."""
+    mm = np.asarray(system.muscle_map)
+    lag = np.arange(mm.shape[1]) * PHASE
+
+    def prog(t):
+        muscles = [amps * jnp.sin(2 * jnp.pi * t / PERIOD - float(l)) for l in lag]
+        return jnp.stack([sum(float(mm[j, k]) * muscles[k] for k in range(mm.shape[1]) if mm[j, k]) for j in range(mm.shape[0])])
+
+    return prog
+
+
 def soa_forward(batch, dtype, n_steps, dt):
     """The same workload on the batch-last engine: torques computed per step, batch last."""
     system = sj.make_system(dtype=dtype)
     s0 = soa.broadcast_soa(sj.initial_state(system), batch)
-    mm = np.asarray(system.muscle_map)
     amps = jnp.asarray(np.linspace(10, 30, batch), dtype)
-    lag = np.arange(mm.shape[1]) * PHASE
-
-    def prog(t):  # t (B,) -> (nj, B)
-        muscles = [amps * jnp.sin(2 * jnp.pi * t / PERIOD - float(l)) for l in lag]
-        return jnp.stack([sum(float(mm[j, k]) * muscles[k] for k in range(mm.shape[1]) if mm[j, k]) for j in range(mm.shape[0])])
-
+    prog = soa_wave_program(system, amps)
     fn = jax.jit(lambda s: soa.simulate_soa(system, s, prog, dt, n_steps).final.pos)
     t0 = time.perf_counter()
     compiled = fn.lower(s0).compile()
@@ -163,22 +169,10 @@ def soa_sharded_forward(batch, dtype, n_steps, dt):
     from snakejax import sharding
 
     system = sj.make_system(dtype=dtype)
-    mm = np.asarray(system.muscle_map)
-    lag = np.arange(mm.shape[1]) * PHASE
     (s0, amps), _ = sharding.shard_batch(
         (soa.broadcast_soa(sj.initial_state(system), batch), jnp.asarray(np.linspace(10, 30, batch), dtype))
     )
-
-    def run(s, amps):
-        def prog(t):
-            muscles = [amps * jnp.sin(2 * jnp.pi * t / PERIOD - float(l)) for l in lag]
-            return jnp.stack(
-                [sum(float(mm[j, k]) * muscles[k] for k in range(mm.shape[1]) if mm[j, k]) for j in range(mm.shape[0])]
-            )
-
-        return soa.simulate_soa(system, s, prog, dt, n_steps).final.pos
-
-    fn = jax.jit(run)
+    fn = jax.jit(lambda s, amps: soa.simulate_soa(system, s, soa_wave_program(system, amps), dt, n_steps).final.pos)
     t0 = time.perf_counter()
     compiled = fn.lower(s0, amps).compile()
     compile_s = time.perf_counter() - t0
