@@ -18,7 +18,7 @@ import time
 def main() -> None:
     p = argparse.ArgumentParser()
     p.add_argument("--batch", type=int, default=256)
-    p.add_argument("--chunk", type=int, default=None, help="default: snakejax.evaluate.DEFAULT_CHUNK")
+    p.add_argument("--chunk", type=int, default=None, help="default: snakejax.evaluate.default_chunk('soa', batch)")
     p.add_argument("--dt", type=float, default=None, help="default: snakejax.evaluate.DEFAULT_DT")
     p.add_argument("--slope", type=float, default=0.0)
     p.add_argument("--x64", action="store_true")
@@ -32,19 +32,19 @@ def main() -> None:
     import numpy as np
 
     from snakejax.controller import ControllerLayout
-    from snakejax.evaluate import DEFAULT_CHUNK, DEFAULT_DT, compiled_evaluator, evaluate
+    from snakejax.evaluate import DEFAULT_DT, compiled_evaluator, default_chunk, evaluate
     from snakejax.model import ContactParams
     from snakejax.objective import ObjectiveConfig, horizon_steps
     from snakejax.spec import WormSpec
 
     dt = DEFAULT_DT if args.dt is None else args.dt
-    chunk = DEFAULT_CHUNK if args.chunk is None else args.chunk
+    chunk = default_chunk("soa", args.batch) if args.chunk is None else args.chunk
     layout = ControllerLayout()
     k1, k2 = jax.random.split(jax.random.PRNGKey(0))
     batches = [np.asarray(layout.sample(k, (args.batch,))) for k in (k1, k2)]
     n_steps = horizon_steps(ObjectiveConfig(), dt)
     f = jnp.result_type(float)
-    fn = compiled_evaluator(WormSpec(), layout, ObjectiveConfig(), n_steps, jnp.dtype(f).name)
+    fn = compiled_evaluator(WormSpec(), layout, ObjectiveConfig(), n_steps, jnp.dtype(f).name, "soa")
     t0 = time.perf_counter()
     fn.lower(jnp.asarray(batches[0][:chunk], f), jnp.asarray(0.0, f), ContactParams(), jnp.asarray(dt, f)).compile()
     compile_s = time.perf_counter() - t0

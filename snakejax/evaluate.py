@@ -54,7 +54,22 @@ ENGINES = ("soa", "vmap")
 DEFAULT_ENGINE = "soa"
 
 CHUNKS = {"soa": 64, "vmap": 16}
-"""Candidates per compiled call for each engine (the last chunk is padded)."""
+"""Smallest candidates-per-compiled-call for each engine (the last chunk is padded)."""
+
+SOA_CHUNKS = (64, 256, 1024)
+"""Chunk sizes :func:`evaluate` picks from for the SoA engine: the smallest that holds the
+batch, else the largest.  The SoA step is elementwise over candidates, so a candidate's bits
+do not depend on the chunk size (tested), and large chunks amortise XLA:CPU's per-kernel
+cost: 170k / 370k / 510k candidate-steps/s at chunk 64 / 256 / 512 for the full objective
+(``python experiments/evaluate_benchmark.py --batch 512 --chunk C``, 2 cores)."""
+
+
+def default_chunk(engine: str, batch: int | None = None, n_devices: int = 1) -> int:
+    """The chunk :func:`evaluate` uses for ``batch`` candidates (a multiple of ``n_devices``)."""
+    if engine == "soa":
+        per = -(-int(1 if batch is None else batch) // n_devices)
+        return n_devices * next((c for c in SOA_CHUNKS if c >= per), SOA_CHUNKS[-1])
+    return -(-CHUNKS[engine] // n_devices) * n_devices
 
 DEFAULT_CHUNK = CHUNKS[DEFAULT_ENGINE]
 
@@ -82,14 +97,25 @@ def evaluate_one(
 
 @functools.lru_cache(maxsize=32)
 def compiled_evaluator(
-    spec: WormSpec, layout: ControllerLayout, config: ObjectiveConfig, n_steps: int, dtype: str, engine: str = "vmap"
+    spec: WormSpec,
+    layout: ControllerLayout,
+    config: ObjectiveConfig,
+    n_steps: int,
+    dtype: str,
+    engine: str = "vmap",
+    fast_math: bool = True,
 ):
     """The jitted batched evaluator for one static configuration and engine (cached).
+
+    ``fast_math`` (SoA engine only) compiles with :data:`snakejax.soa.FAST_MATH_OPTIONS`;
+    :func:`evaluate` turns it off for chunks that are not a multiple of
+    :data:`snakejax.soa.FAST_MATH_LANES` per device, where lanes could round differently.
 
     Returns:
         ``fn(thetas (C, P), slope, contact, dt) -> Outcome`` with (C,) leaves.
     """
     if engine == "soa":
+        from .soa import jit as soa_jit
         from .soa import rollout_soa
 
         def batch(thetas, slope, contact, dt):
@@ -105,8 +131,9 @@ def compiled_evaluator(
 
             mesh = Mesh(np.asarray(devices), ("batch",))
             rep = NamedSharding(mesh, PartitionSpec())
-            return jax.jit(batch, in_shardings=(NamedSharding(mesh, PartitionSpec("batch", None)), rep, rep, rep))
-        return jax.jit(batch)
+            shardings = (NamedSharding(mesh, PartitionSpec("batch", None)), rep, rep, rep)
+            return soa_jit(batch, fast_math=fast_math, in_shardings=shardings)
+        return soa_jit(batch, fast_math=fast_math)
     one = functools.partial(
         evaluate_one, spec=spec, layout=layout, config=config, n_steps=n_steps, dtype=jnp.dtype(dtype)
     )
@@ -122,13 +149,20 @@ def _check_dtype(dtype):
     return f
 
 
-def _prepare(spec, config, layout, dtype, dt, slope, friction, contact, n_steps, chunk_size, engine):
+def _fast_math(engine, chunk_size):
+    from .soa import fast_math_safe
+
+    n_dev = len(jax.devices())
+    return engine == "soa" and chunk_size % n_dev == 0 and fast_math_safe(chunk_size // n_dev)
+
+
+def _prepare(spec, config, layout, dtype, dt, slope, friction, contact, n_steps, chunk_size, engine, batch=None):
     """Defaults and boundary checks shared by :func:`evaluate` and :func:`evaluate_trajectory`."""
     if engine not in ENGINES:
         raise ValueError(f"engine must be one of {ENGINES}, got {engine!r}")
     n_dev = len(jax.devices()) if engine == "soa" else 1
     if chunk_size is None:
-        chunk_size = -(-CHUNKS[engine] // n_dev) * n_dev
+        chunk_size = default_chunk(engine, batch, n_dev)
     elif n_dev > 1 and isinstance(chunk_size, (int, np.integer)) and chunk_size % n_dev:
         raise ValueError(f"chunk_size={chunk_size} must be a multiple of the {n_dev} devices the chunk is split over")
     spec = WormSpec() if spec is None else spec
@@ -185,16 +219,17 @@ def evaluate(
         contact: ground-contact constants (default :class:`ContactParams`()).
         dtype: float dtype of the simulation (default JAX's default float).
         n_steps: simulated steps (default :func:`~snakejax.objective.horizon_steps`).
-        chunk_size: candidates per compiled call (default :data:`CHUNKS` of the engine);
-            results never depend on B, but they do (in the last bits) on ``chunk_size``.
+        chunk_size: candidates per compiled call (default :func:`default_chunk`); results
+            never depend on B; with ``engine="vmap"`` they do (in the last bits) on ``chunk_size``.
         validate: check ``params`` against the layout's bounds (raise ``ValueError``).
         engine: ``"soa"`` (default, batch-last) or ``"vmap"`` (the reference); see :data:`ENGINES`.
 
     Returns:
         :class:`~snakejax.objective.Outcome` with (B,) leaves ((), for a single vector).
     """
+    batch = np.shape(params)[0] if np.ndim(params) == 2 else 1
     spec, config, layout, f, dt, contact, n_steps, chunk_size = _prepare(
-        spec, config, layout, dtype, dt, slope, friction, contact, n_steps, chunk_size, engine
+        spec, config, layout, dtype, dt, slope, friction, contact, n_steps, chunk_size, engine, batch=batch
     )
     theta = layout.validate(params) if validate else np.asarray(params)
     single = theta.ndim == 1
@@ -204,7 +239,7 @@ def evaluate(
     B = theta.shape[0]
     if B == 0:
         raise ValueError("params holds no candidates")
-    fn = compiled_evaluator(spec, layout, config, int(n_steps), f.name, engine)
+    fn = compiled_evaluator(spec, layout, config, int(n_steps), f.name, engine, _fast_math(engine, chunk_size))
     pad = (-B) % chunk_size
     theta = np.concatenate([theta, np.repeat(theta[-1:], pad, axis=0)]) if pad else theta
     thetas = jnp.asarray(theta, f)
@@ -277,13 +312,14 @@ def evaluate_trajectory(
     slope_a, dt_a = jnp.asarray(slope, f), jnp.asarray(dt, f)
     if engine == "soa":
         from .soa import from_soa, rollout_soa
+        from .soa import jit as soa_jit
 
         def batch(ths, slope_a, contact, dt_a):
             system = make_system(spec, contact=contact, terrain=Plane(slope_a), dtype=f)
             outcome, rec = rollout_soa(system, ths, dt_a, n_steps, layout=layout, config=config, record_every=k)
             return outcome, jax.tree_util.tree_map(lambda x: x[:, 0], from_soa(rec))
 
-        outcome, recorded = jax.jit(batch)(thetas, slope_a, contact, dt_a)
+        outcome, recorded = soa_jit(batch, fast_math=_fast_math(engine, chunk_size))(thetas, slope_a, contact, dt_a)
     else:
 
         def one(th, slope_a, contact, dt_a):

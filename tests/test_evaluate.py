@@ -46,10 +46,27 @@ def test_result_independent_of_batch_size_and_position(engine, dtype):
     assert len(set(np.asarray(first.distance).tolist())) == 4
     # Same static config, other slope: the compiled function is reused.
     fn = compiled_evaluator(
-        sj.WormSpec(), ControllerLayout(), SHORT, sj.horizon_steps(SHORT, DEFAULT_DT), jnp.dtype(dtype).name, engine
+        sj.WormSpec(), ControllerLayout(), SHORT, sj.horizon_steps(SHORT, DEFAULT_DT), jnp.dtype(dtype).name, engine,
+        False,  # a chunk of 4 is not a multiple of snakejax.soa.FAST_MATH_LANES: compiled plain
     )
     evaluate(theta, **{**kw, "slope": 0.0})
     assert fn._cache_size() == 1
+
+
+def test_soa_default_chunk_grows_with_the_batch_without_changing_bits():
+    from snakejax.evaluate import SOA_CHUNKS, default_chunk
+
+    assert [default_chunk("soa", b) for b in (1, 64, 65, 300, 5000)] == [64, 64, 256, 1024, 1024]
+    assert default_chunk("soa", 100, n_devices=2) == 128 and default_chunk("vmap", 5000) == 16
+    assert SOA_CHUNKS == tuple(sorted(SOA_CHUNKS))
+    theta, others = _candidates()
+    kw = dict(config=SHORT, dtype=jnp.float32, slope=0.1)
+    alone = evaluate(theta[None], **kw)  # chunk 64
+    rng = np.random.default_rng(2)
+    batch = np.concatenate([others[rng.integers(0, 3, 99)], theta[None]])
+    many = evaluate(batch, **kw)  # chunk 256
+    for name in FIELDS:
+        np.testing.assert_array_equal(np.asarray(getattr(many, name))[99], np.asarray(getattr(alone, name))[0], err_msg=name)
 
 
 def test_blow_up_is_flagged_never_scored():
@@ -86,19 +103,23 @@ def test_bad_input_raises_value_error():
         evaluate(np.zeros((0, 28)), config=SHORT)
 
 
-@pytest.mark.parametrize("engine", [pytest.param("vmap", marks=pytest.mark.slow), "soa"])
-def test_lanes_of_a_chunk_agree_bit_for_bit_over_a_chaotic_horizon(engine):
+@pytest.mark.parametrize(
+    "engine,chunk", [pytest.param("vmap", 16, marks=pytest.mark.slow), ("soa", 64), pytest.param("soa", 16, marks=pytest.mark.slow)]
+)
+def test_lanes_of_a_chunk_agree_bit_for_bit_over_a_chaotic_horizon(engine, chunk):
     """Lanes 8–15 of a 16-wide chunk once rounded differently from lanes 0–7 (a batched
     ``jnp.linalg.solve``); over three cycles the chaotic rollout turned that into 4.58 vs
-    4.63 length units for this very controller and batch.  Every lane must now agree."""
+    4.63 length units for this very controller and batch.  Every lane must now agree, for
+    the SoA engine both with fast math (chunk 64) and without (chunk 16, not a multiple of
+    ``snakejax.soa.FAST_MATH_LANES``, where fast math would split lanes 8–15 off)."""
     import jax
 
     theta = np.asarray(sj.load_controller(ROOT / "docs" / "controllers" / "default_seed0.json").params)
-    others = np.asarray(ControllerLayout().sample(jax.random.PRNGKey(1), (16,), dtype=jnp.float32))
+    others = np.asarray(ControllerLayout().sample(jax.random.PRNGKey(1), (chunk,), dtype=jnp.float32))
     cfg = ObjectiveConfig(gait=GaitConfig(march_time=1.0), n_cycles=3)
-    kw = dict(config=cfg, dtype=jnp.float32, engine=engine, chunk_size=16)
+    kw = dict(config=cfg, dtype=jnp.float32, engine=engine, chunk_size=chunk)
     alone = np.asarray(evaluate(theta[None], **kw).distance)[0]
-    for pos in (0, 8):
+    for pos in (0, 8, chunk - 1):
         batch = others.copy()
         batch[pos] = theta
         np.testing.assert_array_equal(np.asarray(evaluate(batch, **kw).distance)[pos], alone, err_msg=f"lane {pos}")

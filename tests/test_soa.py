@@ -61,8 +61,10 @@ def test_step_matches_reference_f64():
     assert float(np.max(dref)) > 0  # in contact
 
 
-def test_rollout_200_steps_matches_reference_f64():
-    """200 steps on a slope with contact, sticking anchors and joint limits engaged."""
+@pytest.mark.parametrize("fast_math", [False, True])
+def test_rollout_200_steps_matches_reference_f64(fast_math):
+    """200 steps on a slope with contact, sticking anchors and joint limits engaged, compiled
+    plain and with :data:`snakejax.soa.FAST_MATH_OPTIONS` (what ``evaluate`` runs)."""
     system = sj.make_system(terrain=Plane(0.2), dtype=F64)
     B, n = 3, 200
     states = _batch(system, B, 3, clearance=0.01, qmax=1.45)
@@ -72,7 +74,7 @@ def test_rollout_200_steps_matches_reference_f64():
     torques = amp[:, None, None] * np.sin(2 * np.pi * t[None, :, None] / 0.5 - phase[None, None, :])
     torques = jnp.asarray(torques)  # (B, n, nj)
     ref = jax.jit(jax.vmap(lambda s, tq: sj.simulate(system, s, tq, 2e-3, n, stride=1)))(states, torques)
-    got = jax.jit(lambda s, tq: soa.simulate_soa(system, s, tq, 2e-3, n, stride=1))(
+    got = soa.jit(lambda s, tq: soa.simulate_soa(system, s, tq, 2e-3, n, stride=1), fast_math=fast_math)(
         soa.to_soa(states), jnp.transpose(torques, (1, 2, 0))
     )
     _assert_states_close(ref.final, soa.from_soa(got.final), 1e-9)
@@ -94,15 +96,19 @@ def test_rollout_200_steps_matches_reference_f64():
     _assert_states_close(first, jax.tree_util.tree_map(lambda x: x[0], rec), 1e-12)  # one step
 
 
-def test_general_axes_velocity_friction_and_blowup_match_reference():
-    """Non-default joint axes, hinge height and the velocity friction model (generic code path)."""
+@pytest.mark.parametrize("fast_math", [False, True])
+def test_general_axes_velocity_friction_and_blowup_match_reference(fast_math):
+    """Non-default joint axes, hinge height and the velocity friction model (generic code
+    path); with fast math, NaN/inf semantics are kept, so the blow-up is still caught."""
     spec = sj.WormSpec(n_segments=4, n_muscles=2, joint_axes=((0, 1, 0), (0, 0.6, 0.8), (1, 1, 0)), hinge_height=0.2)
     system = sj.make_system(spec, contact=sj.ContactParams(friction_model="velocity"), terrain=Plane(-0.1), dtype=F64)
     states = _batch(system, 3, 4, clearance=0.0)
     tau = jnp.asarray(np.random.default_rng(5).normal(0, 10, (3, 60, 3)))
     tau = tau.at[2].multiply(1e4)  # candidate 2 blows up
     ref = jax.vmap(lambda s, tq: sj.simulate(system, s, tq, 2e-3, 60))(states, tau)
-    got = soa.simulate_soa(system, states, jnp.transpose(tau, (1, 2, 0)), 2e-3, 60)
+    got = soa.jit(lambda s, tq: soa.simulate_soa(system, s, tq, 2e-3, 60), fast_math=fast_math)(
+        soa.to_soa(states), jnp.transpose(tau, (1, 2, 0))
+    )
     np.testing.assert_array_equal(got.blew_up, ref.blew_up)
     assert list(np.asarray(got.blew_up)) == [False, False, True]
     np.testing.assert_allclose(got.blowup_time, ref.blowup_time, rtol=1e-12)
