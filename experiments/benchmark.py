@@ -135,32 +135,43 @@ def soa_wave_program(system, amps):
     return prog
 
 
-def soa_forward(batch, dtype, n_steps, dt):
-    """The same workload on the batch-last engine: torques computed per step, batch last."""
-    system = sj.make_system(dtype=dtype)
-    s0 = soa.broadcast_soa(sj.initial_state(system), batch)
-    amps = jnp.asarray(np.linspace(10, 30, batch), dtype)
-    prog = soa_wave_program(system, amps)
-    fn = jax.jit(lambda s: soa.simulate_soa(system, s, prog, dt, n_steps).final.pos)
+def _measured(fn, args, batch, n_steps, **record):
+    """Compile ``fn`` ahead of time, time it (best of 2) and return the benchmark record."""
     t0 = time.perf_counter()
-    compiled = fn.lower(s0).compile()
+    compiled = fn.lower(*args).compile()
     compile_s = time.perf_counter() - t0
     mem = compiled.memory_analysis()
-    temp = getattr(mem, "temp_size_in_bytes", None) if mem is not None else None
-    secs = _timeit(compiled, s0, repeats=2)
+    secs = _timeit(compiled, *args, repeats=2)
     return dict(
-        engine="snakejax",
-        impl="soa",
-        batch=batch,
-        dtype=jnp.dtype(dtype).name,
-        mode="forward",
-        threads=None,
-        n_steps=n_steps,
-        seconds=secs,
-        candidate_steps_per_s=batch * n_steps / secs,
-        compile_s=compile_s,
-        temp_bytes=temp,
+        engine="snakejax", batch=batch, threads=None, n_steps=n_steps, seconds=secs,
+        candidate_steps_per_s=batch * n_steps / secs, compile_s=compile_s,
+        temp_bytes=getattr(mem, "temp_size_in_bytes", None) if mem is not None else None, **record,
     )
+
+
+def soa_forward(batch, dtype, n_steps, dt, fast_math=True):
+    """The same workload on the batch-last engine: torques computed per step, batch last.
+
+    ``fast_math``: compiled with :data:`snakejax.soa.FAST_MATH_OPTIONS` (``impl`` "soa", what
+    ``evaluate`` runs) or plain ``jax.jit`` (``impl`` "soa-plain")."""
+    system = sj.make_system(dtype=dtype)
+    s0 = soa.broadcast_soa(sj.initial_state(system), batch)
+    prog = soa_wave_program(system, jnp.asarray(np.linspace(10, 30, batch), dtype))
+    fn = soa.jit(lambda s: soa.simulate_soa(system, s, prog, dt, n_steps).final.pos, fast_math=fast_math)
+    return _measured(fn, (s0,), batch, n_steps, impl="soa" if fast_math else "soa-plain", fast_math=fast_math,
+                     dtype=jnp.dtype(dtype).name, mode="forward")
+
+
+def soa_rollout_forward(batch, dtype, n_steps, dt):
+    """The objective's own rollout (:func:`snakejax.soa.rollout_soa`: tent controllers, march/pause
+    gait, roll monitor; what ``evaluate`` runs) for ``batch`` random controllers."""
+    system = sj.make_system(dtype=dtype)
+    layout = ControllerLayout()
+    thetas = jnp.asarray(layout.sample(jax.random.PRNGKey(0), (batch,), dtype=dtype), dtype)
+    fast = soa.fast_math_safe(batch)
+    fn = soa.jit(lambda th: soa.rollout_soa(system, th, dt, n_steps, layout=layout).distance, fast_math=fast)
+    return _measured(fn, (thetas,), batch, n_steps, impl="soa" if fast else "soa-plain", fast_math=fast,
+                     dtype=jnp.dtype(dtype).name, mode="rollout_forward")
 
 
 def soa_sharded_forward(batch, dtype, n_steps, dt):
@@ -172,7 +183,8 @@ def soa_sharded_forward(batch, dtype, n_steps, dt):
     (s0, amps), _ = sharding.shard_batch(
         (soa.broadcast_soa(sj.initial_state(system), batch), jnp.asarray(np.linspace(10, 30, batch), dtype))
     )
-    fn = jax.jit(lambda s, amps: soa.simulate_soa(system, s, soa_wave_program(system, amps), dt, n_steps).final.pos)
+    fn = soa.jit(lambda s, amps: soa.simulate_soa(system, s, soa_wave_program(system, amps), dt, n_steps).final.pos,
+                 fast_math=soa.fast_math_safe(batch // len(jax.devices())))
     t0 = time.perf_counter()
     compiled = fn.lower(s0, amps).compile()
     compile_s = time.perf_counter() - t0
@@ -197,7 +209,7 @@ def soa_step_flops(dtype, B=4096):
     """XLA's FLOP and transcendental estimate for one SoA step, per candidate."""
     system = sj.make_system(dtype=dtype)
     s0 = soa.broadcast_soa(sj.initial_state(system), B)
-    fn = jax.jit(lambda s: soa.step(system, s, jnp.zeros((9, B), dtype), 2e-3))
+    fn = soa.jit(lambda s: soa.step(system, s, jnp.zeros((9, B), dtype), 2e-3))
     ca = fn.lower(s0).compile().cost_analysis()
     ca = ca[0] if isinstance(ca, (list, tuple)) else ca
     return float(ca.get("flops", float("nan"))) / B, float(ca.get("bytes accessed", float("nan"))) / B
@@ -212,8 +224,8 @@ def soa_gradient_cost(batch, dtype, dt):
     system = sj.make_system(dtype=dtype)
     thetas = jnp.asarray(np.repeat(lee2009()[None], batch, 0), dtype)
     f = lambda th: jnp.sum(soa.rollout_soa(system, th, dt, n, config=cfg, checkpoint_every=k).surrogate)  # noqa: E731
-    fwd = jax.jit(f)
-    rev = jax.jit(jax.grad(f))
+    fwd = soa.jit(f, fast_math=soa.fast_math_safe(batch))
+    rev = soa.jit(jax.grad(f), fast_math=soa.fast_math_safe(batch))
     out = []
     t_fwd = _timeit(fwd, thetas, repeats=2)
     for mode, fn in (("forward", fwd), ("reverse_checkpointed", rev)):
@@ -361,7 +373,8 @@ def main(argv=None):
     p.add_argument("--out", default="results/benchmark")
     p.add_argument("--steps", type=int, default=None, help="steps per measured rollout")
     p.add_argument("--batches", type=str, default=None, help="comma-separated batch sizes (overrides the mode's)")
-    p.add_argument("--impls", type=str, default="vmap,soa", help="comma-separated snakejax implementations")
+    p.add_argument("--impls", type=str, default="vmap,soa,soa-plain",
+                   help="comma-separated snakejax implementations: vmap (reference), soa (fast math), soa-plain")
     p.add_argument("--devices", type=int, default=1,
                    help="also run the SoA engine sharded over N host devices (N cores; set before jax starts)")
     args = p.parse_args(argv)
@@ -376,8 +389,10 @@ def main(argv=None):
     for dtype in dtypes:
         for b in batches:
             for impl in impls:
-                fwd_fn = snakejax_forward if impl == "vmap" else soa_forward
-                results.append(fwd_fn(b, dtype, n_steps, dt))
+                if impl == "vmap":
+                    results.append(snakejax_forward(b, dtype, n_steps, dt))
+                else:
+                    results.append(soa_forward(b, dtype, n_steps, dt, fast_math=impl == "soa"))
                 r = results[-1]
                 print(f"snakejax[{impl}] {jnp.dtype(dtype).name} batch {b}: {r['candidate_steps_per_s']:.3g} "
                       f"cand-steps/s (compile {r['compile_s']:.1f} s)", file=sys.stderr)
@@ -386,6 +401,11 @@ def main(argv=None):
                 r = results[-1]
                 print(f"snakejax[soa, {r['devices']} devices] {jnp.dtype(dtype).name} batch {b}: "
                       f"{r['candidate_steps_per_s']:.3g} cand-steps/s", file=sys.stderr)
+    if "soa" in impls:
+        for b in batches:
+            results.append(soa_rollout_forward(b, jnp.float32, n_steps, dt))
+            print(f"snakejax[soa] objective rollout float32 batch {b}: "
+                  f"{results[-1]['candidate_steps_per_s']:.3g} cand-steps/s", file=sys.stderr)
     if "vmap" in impls and not args.quick:
         results += gradient_cost(256, jnp.float32, dt)
     if "soa" in impls:
@@ -410,16 +430,20 @@ def main(argv=None):
     )
     for r in fwd:
         r["vs_mujoco_2threads"] = r["candidate_steps_per_s"] / mj2["candidate_steps_per_s"]
-        summary[f"{r['impl']}_batch{r['batch']}_vs_mujoco_2threads"] = r["vs_mujoco_2threads"]
+        sharded = f"_{r['devices']}devices" if r.get("devices") else ""
+        summary[f"{r['impl']}{sharded}_batch{r['batch']}_vs_mujoco_2threads"] = r["vs_mujoco_2threads"]
     for b in batches:
-        pair = {r["impl"]: r for r in fwd if r["batch"] == b}
-        if "soa" in pair and "vmap" in pair:
-            summary[f"soa_vs_vmap_batch{b}"] = pair["soa"]["candidate_steps_per_s"] / pair["vmap"]["candidate_steps_per_s"]
+        pair = {r["impl"]: r for r in fwd if r["batch"] == b and not r.get("devices")}
+        for other in ("vmap", "soa-plain"):
+            if "soa" in pair and other in pair:
+                summary[f"soa_vs_{other}_batch{b}"] = (
+                    pair["soa"]["candidate_steps_per_s"] / pair[other]["candidate_steps_per_s"]
+                )
     if "soa" in impls:
         sf, sb = soa_step_flops(jnp.float32)
         summary["soa_flops_per_candidate_step"] = sf
         summary["soa_bytes_per_candidate_step"] = sb
-        best_soa = max((r for r in fwd if r["impl"] == "soa"), key=lambda r: r["candidate_steps_per_s"])
+        best_soa = max((r for r in fwd if r["impl"] in ("soa", "soa-plain")), key=lambda r: r["candidate_steps_per_s"])
         summary["soa_achieved_gflops"] = sf * best_soa["candidate_steps_per_s"] / 1e9
         grad = [r for r in results if r.get("impl") == "soa" and r["mode"] == "reverse_checkpointed"]
         if grad:

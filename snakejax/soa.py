@@ -557,8 +557,6 @@ def _contact(geo: _Geo, kin: _Kin, anchor):
         dn = _dot(delta, n)
         delta_t = [_sub(delta[a], _mul(dn, n[a])) for a in range(3)]
         trial = [_sub(_mul(-geo.kt if _is_const(geo.kt) else -geo.kt, delta_t[a]), _mul(geo.ct, vt[a])) for a in range(3)]
-        # min(1, fmax/|trial|) is the reference's where(|trial| > fmax, fmax/|trial|, 1) in one
-        # rsqrt (no divide, no separate compare: fewer materialised (nb, P, B) arrays).
         norm = jnp.sqrt(_dot(trial, trial) + _TINY)
         slipping = norm > fmax
         scale = jnp.where(slipping, fmax / norm, 1.0)
