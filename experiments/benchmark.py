@@ -12,7 +12,8 @@ Measures, in one run so that ratios are meaningful on a shared machine:
 * the cost of a gradient of a short-horizon rollout relative to its forward pass, in
   reverse mode (with and without checkpointing) and forward mode (jvp over 28 directions);
 * MuJoCo (``mujoco.rollout``, Euler integrator, ground contact) with 1 and 2 threads on the
-  same worm, dt and controls; MJX on CPU if ``mujoco.mjx`` imports;
+  same worm, dt and controls; MJX on CPU if ``mujoco.mjx`` imports (in a subprocess with a
+  time limit, ``--mjx-timeout``);
 * XLA's FLOP count per candidate-step and the fraction of the machine's measured float32
   matmul peak that it represents.
 
@@ -366,6 +367,24 @@ def mjx_forward(batch, n_steps, dt):
                 seconds=secs, candidate_steps_per_s=batch * n_steps / secs, compile_s=compile_s)
 
 
+def mjx_forward_limited(batch, n_steps, dt, timeout_s):
+    """:func:`mjx_forward` in a subprocess, given up after ``timeout_s`` (MJX's CPU compile of
+    this worm did not finish within 8 minutes here; a benchmark must not hang on it)."""
+    import subprocess
+
+    code = (f"import json, sys; sys.path.insert(0, {str(pathlib.Path(__file__).parent)!r}); import benchmark; "
+            f"print(json.dumps(benchmark.mjx_forward({batch}, {n_steps}, {dt!r})))")
+    try:
+        out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=timeout_s)
+    except subprocess.TimeoutExpired:
+        return dict(engine="mjx", batch=batch, dtype="float32", mode="forward", threads=None, candidate_steps_per_s=None,
+                    note=f"did not compile and run {n_steps} steps within {timeout_s:.0f} s")
+    if out.returncode != 0:
+        return dict(engine="mjx", batch=batch, dtype="float32", mode="forward", threads=None, candidate_steps_per_s=None,
+                    note=f"failed: {out.stderr.strip().splitlines()[-1] if out.stderr.strip() else out.returncode}")
+    return json.loads(out.stdout.strip().splitlines()[-1])
+
+
 def main(argv=None):
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--quick", action="store_true", help="batch 4096 float32 + MuJoCo 2 threads, < 2 min")
@@ -377,6 +396,8 @@ def main(argv=None):
                    help="comma-separated snakejax implementations: vmap (reference), soa (fast math), soa-plain")
     p.add_argument("--devices", type=int, default=1,
                    help="also run the SoA engine sharded over N host devices (N cores; set before jax starts)")
+    p.add_argument("--mjx-timeout", type=float, default=300.0,
+                   help="seconds allowed for MJX on CPU to compile and run (full mode; default 300)")
     args = p.parse_args(argv)
     dt = sj.DEFAULT_DT
     n_steps = args.steps or (50 if args.quick else 200)
@@ -415,7 +436,8 @@ def main(argv=None):
         results.append(mujoco_rollout(256 if args.quick else 1024, threads, n_steps * 4, dt))
         print(f"mujoco {threads} threads: {results[-1]['candidate_steps_per_s']:.3g} steps/s", file=sys.stderr)
     if not args.quick:
-        results.append(mjx_forward(256, 20, dt))
+        results.append(mjx_forward_limited(256, 20, dt, args.mjx_timeout))
+        print(f"mjx: {results[-1].get('candidate_steps_per_s') or results[-1].get('note')}", file=sys.stderr)
     flops = step_flops(jnp.float32)
     peak = matmul_peak()
     fwd = [r for r in results if r["engine"] == "snakejax" and r["mode"] == "forward" and r["dtype"] == "float32"]
