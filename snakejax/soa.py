@@ -241,8 +241,9 @@ FAST_MATH_OPTIONS = {
 LLVM fast-math (reassociation, contraction, reciprocal multiplication, library-free
 transcendental approximations) with NaN and infinity semantics kept, so blow-ups are still
 detected.  On this engine it also lets XLA drop the copies that each :func:`_bar`
-conditional otherwise makes of its operands (~2.5 ms of a 7 ms step at B = 4096): the SoA
-step runs about 1.6× faster (``experiments/benchmark.py`` measures both).  Results stay
+conditional otherwise makes of its operands (copies and conditionals were 29 % of kernel
+time at B = 4096, ``experiments/profile_step.py --plain``): the SoA step runs 1.2–1.7×
+faster (``experiments/benchmark.py`` measures both).  Results stay
 within float rounding of the reference (``tests/test_soa.py`` checks float64 agreement);
 every op is still per candidate, so lanes and batch sizes do not change a candidate's bits.
 """
