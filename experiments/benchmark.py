@@ -91,6 +91,20 @@ def _timeit(fn, *args, repeats=3):
     return best
 
 
+def _measured(fn, args, batch, n_steps, threads=None, **record):
+    """Compile ``fn`` ahead of time, time it (best of 2) and return the benchmark record."""
+    t0 = time.perf_counter()
+    compiled = fn.lower(*args).compile()
+    compile_s = time.perf_counter() - t0
+    mem = compiled.memory_analysis()
+    secs = _timeit(compiled, *args, repeats=2)
+    return dict(
+        engine="snakejax", batch=batch, threads=threads, n_steps=n_steps, seconds=secs,
+        candidate_steps_per_s=batch * n_steps / secs, compile_s=compile_s,
+        temp_bytes=getattr(mem, "temp_size_in_bytes", None) if mem is not None else None, **record,
+    )
+
+
 def snakejax_forward(batch, dtype, n_steps, dt):
     system = sj.make_system(dtype=dtype)
     s0 = sj.initial_state(system)
@@ -102,26 +116,8 @@ def snakejax_forward(batch, dtype, n_steps, dt):
         prog = lambda t: system.muscle_map @ (a * jnp.sin(2 * jnp.pi * t / PERIOD - lag))  # noqa: E731
         return sj.simulate(system, s0, prog, dt, n_steps, stride=n_steps).final.pos
 
-    fn = jax.jit(jax.vmap(one))
-    t0 = time.perf_counter()
-    compiled = fn.lower(amps).compile()
-    compile_s = time.perf_counter() - t0
-    mem = compiled.memory_analysis()
-    temp = getattr(mem, "temp_size_in_bytes", None) if mem is not None else None
-    secs = _timeit(compiled, amps, repeats=2)
-    return dict(
-        engine="snakejax",
-        impl="vmap",
-        batch=batch,
-        dtype=jnp.dtype(dtype).name,
-        mode="forward",
-        threads=None,
-        n_steps=n_steps,
-        seconds=secs,
-        candidate_steps_per_s=batch * n_steps / secs,
-        compile_s=compile_s,
-        temp_bytes=temp,
-    )
+    return _measured(jax.jit(jax.vmap(one)), (amps,), batch, n_steps, impl="vmap", dtype=jnp.dtype(dtype).name,
+                     mode="forward")
 
 
 def soa_wave_program(system, amps):
@@ -134,20 +130,6 @@ def soa_wave_program(system, amps):
         return jnp.stack([sum(float(mm[j, k]) * muscles[k] for k in range(mm.shape[1]) if mm[j, k]) for j in range(mm.shape[0])])
 
     return prog
-
-
-def _measured(fn, args, batch, n_steps, **record):
-    """Compile ``fn`` ahead of time, time it (best of 2) and return the benchmark record."""
-    t0 = time.perf_counter()
-    compiled = fn.lower(*args).compile()
-    compile_s = time.perf_counter() - t0
-    mem = compiled.memory_analysis()
-    secs = _timeit(compiled, *args, repeats=2)
-    return dict(
-        engine="snakejax", batch=batch, threads=None, n_steps=n_steps, seconds=secs,
-        candidate_steps_per_s=batch * n_steps / secs, compile_s=compile_s,
-        temp_bytes=getattr(mem, "temp_size_in_bytes", None) if mem is not None else None, **record,
-    )
 
 
 def soa_forward(batch, dtype, n_steps, dt, fast_math=True):
@@ -184,26 +166,12 @@ def soa_sharded_forward(batch, dtype, n_steps, dt):
     (s0, amps), _ = sharding.shard_batch(
         (soa.broadcast_soa(sj.initial_state(system), batch), jnp.asarray(np.linspace(10, 30, batch), dtype))
     )
+    n_dev = len(jax.devices())
+    fast = soa.fast_math_safe(batch, n_dev)
     fn = soa.jit(lambda s, amps: soa.simulate_soa(system, s, soa_wave_program(system, amps), dt, n_steps).final.pos,
-                 fast_math=soa.fast_math_safe(batch // len(jax.devices())))
-    t0 = time.perf_counter()
-    compiled = fn.lower(s0, amps).compile()
-    compile_s = time.perf_counter() - t0
-    secs = _timeit(compiled, s0, amps, repeats=2)
-    return dict(
-        engine="snakejax",
-        impl="soa",
-        batch=batch,
-        dtype=jnp.dtype(dtype).name,
-        mode="forward",
-        threads=len(jax.devices()),
-        devices=len(jax.devices()),
-        n_steps=n_steps,
-        seconds=secs,
-        candidate_steps_per_s=batch * n_steps / secs,
-        compile_s=compile_s,
-        temp_bytes=None,
-    )
+                 fast_math=fast)
+    return _measured(fn, (s0, amps), batch, n_steps, threads=n_dev, devices=n_dev, impl="soa", fast_math=fast,
+                     dtype=jnp.dtype(dtype).name, mode="forward")
 
 
 def soa_step_flops(dtype, B=4096):

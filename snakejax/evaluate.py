@@ -152,8 +152,7 @@ def _check_dtype(dtype):
 def _fast_math(engine, chunk_size):
     from .soa import fast_math_safe
 
-    n_dev = len(jax.devices())
-    return engine == "soa" and chunk_size % n_dev == 0 and fast_math_safe(chunk_size // n_dev)
+    return engine == "soa" and fast_math_safe(chunk_size, len(jax.devices()))
 
 
 def _prepare(spec, config, layout, dtype, dt, slope, friction, contact, n_steps, chunk_size, engine, batch=None):

@@ -107,7 +107,7 @@ def sharded_simulate(system, state: soa.SoAState, torques, dt, n_steps: int, mes
     Returns the :class:`~snakejax.soa.SoATrajectory` with the padding removed.
     """
     (s, tq), B = shard_batch((state, jnp.asarray(torques, system.dtype)), mesh)
-    fm = soa.fast_math_safe(s.batch // _n_shards(mesh))
+    fm = soa.fast_math_safe(s.batch, _n_shards(mesh))
     fn = soa.jit(lambda s, tq: soa.simulate_soa(system, s, tq, dt, n_steps, **kw), fast_math=fm)
     return unpad(fn(s, tq), B)
 
@@ -118,6 +118,6 @@ def sharded_rollout(system, thetas, dt, n_steps: int, mesh: Mesh | None = None, 
     Returns the :class:`~snakejax.objective.Outcome` with (B,) fields.
     """
     th_t, B = shard_batch(jnp.asarray(thetas, system.dtype).T, mesh)
-    fm = soa.fast_math_safe(th_t.shape[-1] // _n_shards(mesh))
+    fm = soa.fast_math_safe(th_t.shape[-1], _n_shards(mesh))
     fn = soa.jit(lambda th: soa.rollout_soa(system, th.T, dt, n_steps, **kw), fast_math=fm)
     return unpad(fn(th_t), B)

@@ -257,16 +257,18 @@ lanes 8–15 then diverge over a chaotic horizon.  With the batch a multiple of 
 runs the loop body (``tests/test_evaluate.py`` checks lanes of 64- and 256-wide chunks)."""
 
 
-def fast_math_safe(batch_per_device: int) -> bool:
-    """Whether a per-device batch keeps every lane in the vectorised loop body (see above)."""
-    return int(batch_per_device) % FAST_MATH_LANES == 0
+def fast_math_safe(batch: int, n_devices: int = 1) -> bool:
+    """Whether ``batch`` split evenly over ``n_devices`` keeps every lane of every device in
+    the vectorised loop body (see above)."""
+    batch, n_devices = int(batch), int(n_devices)
+    return batch % n_devices == 0 and (batch // n_devices) % FAST_MATH_LANES == 0
 
 
 def jit(fn: Callable, *, fast_math: bool = True, **jit_kwargs) -> Callable:
     """``jax.jit(fn, **jit_kwargs)`` with :data:`FAST_MATH_OPTIONS` on CPU (``fast_math=False``: plain).
 
-    Use ``fast_math=fast_math_safe(B)`` where bit-identical lanes matter and the batch B
-    (per device) may not be a multiple of :data:`FAST_MATH_LANES`.
+    Use ``fast_math=fast_math_safe(B, n_devices)`` where bit-identical lanes matter and the
+    batch B per device may not be a multiple of :data:`FAST_MATH_LANES`.
     """
     if fast_math and jax.default_backend() == "cpu":
         opts = dict(jit_kwargs.pop("compiler_options", None) or {})

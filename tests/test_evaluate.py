@@ -59,6 +59,10 @@ def test_soa_default_chunk_grows_with_the_batch_without_changing_bits():
     assert [default_chunk("soa", b) for b in (1, 64, 65, 300, 5000)] == [64, 64, 256, 1024, 1024]
     assert default_chunk("soa", 100, n_devices=2) == 128 and default_chunk("vmap", 5000) == 16
     assert SOA_CHUNKS == tuple(sorted(SOA_CHUNKS))
+    from snakejax.soa import fast_math_safe
+
+    assert fast_math_safe(64) and fast_math_safe(128, 2) and not fast_math_safe(64, 2) and not fast_math_safe(16)
+    assert not fast_math_safe(129, 2)
     theta, others = _candidates()
     kw = dict(config=SHORT, dtype=jnp.float32, slope=0.1)
     alone = evaluate(theta[None], **kw)  # chunk 64
