@@ -5,7 +5,7 @@ Measures, in one run so that ratios are meaningful on a shared machine:
 * snakejax forward throughput in candidate-steps/s for a batch of worms under open-loop
   travelling-wave torques (float32 and float64), compile time, peak temporary memory, for
   two implementations of the same physics: ``"impl": "vmap"`` (the reference per-worm
-  step under ``jax.vmap``) and ``"impl": "soa"`` (:mod:`snakejax.soa`, batch-last
+  step under ``jax.vmap``) and ``"impl": "soa"`` (:mod:`snakejax.physics.soa`, batch-last
   structure of arrays);
 * the reverse-mode gradient cost of an SoA rollout (``rollout_soa`` surrogate with
   ``jax.checkpoint`` blocks) relative to its forward pass;
@@ -61,11 +61,11 @@ import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
 
 import snakejax as sj  # noqa: E402
-from snakejax import soa  # noqa: E402
-from snakejax.controller import ControllerLayout, lee2009  # noqa: E402
-from snakejax.gait import GaitConfig  # noqa: E402
-from snakejax.mjcf import worm_mjcf  # noqa: E402
-from snakejax.objective import ObjectiveConfig, rollout  # noqa: E402
+from snakejax.physics import soa  # noqa: E402
+from snakejax.control.controller import ControllerLayout, lee2009  # noqa: E402
+from snakejax.control.gait import GaitConfig  # noqa: E402
+from snakejax.model.mjcf import worm_mjcf  # noqa: E402
+from snakejax.task.objective import ObjectiveConfig, rollout  # noqa: E402
 
 PERIOD = 0.7
 PHASE = 1.2
@@ -135,7 +135,7 @@ def soa_wave_program(system, amps):
 def soa_forward(batch, dtype, n_steps, dt, fast_math=True):
     """The same workload on the batch-last engine: torques computed per step, batch last.
 
-    ``fast_math``: compiled with :data:`snakejax.soa.FAST_MATH_OPTIONS` (``impl`` "soa", what
+    ``fast_math``: compiled with :data:`snakejax.physics.soa.FAST_MATH_OPTIONS` (``impl`` "soa", what
     ``evaluate`` runs) or plain ``jax.jit`` (``impl`` "soa-plain")."""
     system = sj.make_system(dtype=dtype)
     s0 = soa.broadcast_soa(sj.initial_state(system), batch)
@@ -146,7 +146,7 @@ def soa_forward(batch, dtype, n_steps, dt, fast_math=True):
 
 
 def soa_rollout_forward(batch, dtype, n_steps, dt):
-    """The objective's own rollout (:func:`snakejax.soa.rollout_soa`: tent controllers, march/pause
+    """The objective's own rollout (:func:`snakejax.physics.soa.rollout_soa`: tent controllers, march/pause
     gait, roll monitor; what ``evaluate`` runs) for ``batch`` random controllers."""
     system = sj.make_system(dtype=dtype)
     layout = ControllerLayout()

@@ -64,7 +64,7 @@ import matplotlib.ticker  # noqa: E402
 import numpy as np  # noqa: E402
 
 import snakejax as sj  # noqa: E402
-from snakejax.kinematics import forward_kinematics, point_positions  # noqa: E402
+from snakejax.physics.kinematics import forward_kinematics, point_positions  # noqa: E402
 
 CSV_NAME = "contact_study.csv"
 FIGURES = ("rest_penetration.png", "dt_convergence.png", "incline_creep.png")

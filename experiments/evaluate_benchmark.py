@@ -1,4 +1,4 @@
-"""Time :func:`snakejax.evaluate.evaluate` on a batch of random controllers, and score lee2009.
+"""Time :func:`snakejax.task.evaluate.evaluate` on a batch of random controllers, and score lee2009.
 
     python experiments/evaluate_benchmark.py [--batch 256] [--chunk 16] [--dt 2e-3] [--x64]
 
@@ -18,8 +18,8 @@ import time
 def main() -> None:
     p = argparse.ArgumentParser()
     p.add_argument("--batch", type=int, default=256)
-    p.add_argument("--chunk", type=int, default=None, help="default: snakejax.evaluate.default_chunk('soa', batch)")
-    p.add_argument("--dt", type=float, default=None, help="default: snakejax.evaluate.DEFAULT_DT")
+    p.add_argument("--chunk", type=int, default=None, help="default: snakejax.task.evaluate.default_chunk('soa', batch)")
+    p.add_argument("--dt", type=float, default=None, help="default: snakejax.task.evaluate.DEFAULT_DT")
     p.add_argument("--slope", type=float, default=0.0)
     p.add_argument("--x64", action="store_true")
     args = p.parse_args()
@@ -30,12 +30,12 @@ def main() -> None:
         jax.config.update("jax_enable_x64", True)
     import jax.numpy as jnp
     import numpy as np
+    from snakejax.model.system import ContactParams
 
-    from snakejax.controller import ControllerLayout
-    from snakejax.evaluate import DEFAULT_DT, compiled_evaluator, default_chunk, evaluate
-    from snakejax.model import ContactParams
-    from snakejax.objective import ObjectiveConfig, horizon_steps
-    from snakejax.spec import WormSpec
+    from snakejax.control.controller import ControllerLayout
+    from snakejax.model.spec import WormSpec
+    from snakejax.task.evaluate import DEFAULT_DT, compiled_evaluator, default_chunk, evaluate
+    from snakejax.task.objective import ObjectiveConfig, horizon_steps
 
     dt = DEFAULT_DT if args.dt is None else args.dt
     chunk = default_chunk("soa", args.batch) if args.chunk is None else args.chunk

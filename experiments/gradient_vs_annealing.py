@@ -12,7 +12,7 @@ Protocol
   worm fell) of the best controller each run *evaluated* within its budget (the quantity
   annealing reports), and, beside it, the surrogate at the solution the library returned.
 * **Equal budgets in simulated steps**: ``--budget`` rollouts' worth per run.  All
-  rollouts go through one :class:`snakejax.ledger.Ledger` (compiled once, on the host),
+  rollouts go through one :class:`snakejax.search.ledger.Ledger` (compiled once, on the host),
   which records every evaluation; a value-and-gradient is charged at the gradient/forward
   cost ratio the script measures on its own compiled programs at start-up, and each run's
   record is cut at exactly the budget.  Learning curves are drawn from that record against
@@ -116,8 +116,8 @@ class Settings:
     quick: bool = False
 
     def objective(self):
-        from snakejax.gait import GaitConfig
-        from snakejax.objective import ObjectiveConfig
+        from snakejax.control.gait import GaitConfig
+        from snakejax.task.objective import ObjectiveConfig
 
         timing = {"short": (0.5, 0.3), "long": (1.5, 0.5)}[self.task]
         return ObjectiveConfig(GaitConfig(march_time=timing[0], max_pause=timing[1], pause="pd", switching="smooth"), 1)
@@ -498,8 +498,8 @@ class Context:
         import jax.numpy as jnp
 
         import snakejax as sj
-        from snakejax.ledger import Ledger
-        from snakejax.objective import horizon_steps
+        from snakejax.search.ledger import Ledger
+        from snakejax.task.objective import horizon_steps
 
         self.settings = settings
         self.spec = sj.WormSpec(n_segments=settings.segments, n_muscles=min(3, settings.segments - 1))
@@ -729,8 +729,8 @@ def cosine_diagnostics(ctx, stages, log):
 def original_objective(quick: bool):
     """The original's objective (hard switching, constant-torque pause, 3 cycles of 3 s + at
     most 2 s), or with ``quick`` one cycle of 1 s + 0.5 s of the original's gait."""
-    from snakejax.gait import GaitConfig
-    from snakejax.objective import ObjectiveConfig
+    from snakejax.control.gait import GaitConfig
+    from snakejax.task.objective import ObjectiveConfig
 
     if quick:
         return "the original's gait, 1 cycle of 1 s + 0.5 s", ObjectiveConfig(GaitConfig(march_time=1.0, max_pause=0.5), 1)
@@ -742,7 +742,7 @@ def transfer_scores(per_seed, spec, layout, quick, dt, log):
     optimum transfer?).  Adds ``original_score`` to each ``per_seed`` entry; returns the label."""
     import numpy as np
 
-    from snakejax.evaluate import evaluate
+    from snakejax.task.evaluate import evaluate
 
     label, cfg = original_objective(quick)
     names = [m for m in per_seed if len(per_seed[m]["best_theta"])]
@@ -789,9 +789,9 @@ def slice_diagnostics(ctx, theta, log):
     import numpy as np
 
     from snakejax import chaos
-    from snakejax.evaluate import evaluate
-    from snakejax.gait import GaitConfig
-    from snakejax.objective import ObjectiveConfig
+    from snakejax.control.gait import GaitConfig
+    from snakejax.task.evaluate import evaluate
+    from snakejax.task.objective import ObjectiveConfig
 
     s = ctx.settings
     rng = np.random.default_rng(4)

@@ -26,10 +26,10 @@ def main() -> None:
         jax.config.update("jax_enable_x64", True)
     import numpy as np
 
-    from snakejax.controller import lee2009
-    from snakejax.evaluate import DEFAULT_DT, evaluate
-    from snakejax.gait import GaitConfig
-    from snakejax.objective import ObjectiveConfig
+    from snakejax.control.controller import lee2009
+    from snakejax.control.gait import GaitConfig
+    from snakejax.task.evaluate import DEFAULT_DT, evaluate
+    from snakejax.task.objective import ObjectiveConfig
 
     dt = DEFAULT_DT if args.dt is None else args.dt
     rng = np.random.default_rng(0)

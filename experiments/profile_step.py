@@ -8,10 +8,10 @@ travelling-wave torques, batch last) with XLA's per-thunk trace events on, runs 
 the number of kernels (thunks) XLA:CPU executes, their summed time (both cores' threads
 together, so more than wall time), a breakdown by the shape of what each kernel writes —
 per contact point ``(nb, P, B)``, per body ``(nb, B)``, per candidate ``(B,)`` or ``(k, B)``
-— plus conditionals (the materialisation barriers of :func:`snakejax.soa._bar`) and copies,
+— plus conditionals (the materialisation barriers of :func:`snakejax.physics.soa._bar`) and copies,
 and the ``--top`` most expensive kernels with their HLO output shapes.
 
-``--plain`` profiles the program compiled without :data:`snakejax.soa.FAST_MATH_OPTIONS`.
+``--plain`` profiles the program compiled without :data:`snakejax.physics.soa.FAST_MATH_OPTIONS`.
 This is the evidence behind the Performance section of the README: at B = 4096 the step is a
 thousand-odd small kernels, each streaming its operands from memory.
 """
@@ -118,7 +118,7 @@ def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--batch", type=int, default=4096)
     p.add_argument("--steps", type=int, default=20)
-    p.add_argument("--plain", action="store_true", help="compile without snakejax.soa.FAST_MATH_OPTIONS")
+    p.add_argument("--plain", action="store_true", help="compile without snakejax.physics.soa.FAST_MATH_OPTIONS")
     p.add_argument("--top", type=int, default=25)
     p.add_argument("--json", action="store_true")
     args = p.parse_args(argv)

@@ -5,14 +5,14 @@
         [--march-time 2,3] [--max-pause 2] [--seeds 1] [--evals 64] [--cycles 1]
         [--random N] [--vmap-width 8]
 
-Each *point* is one annealing run (:func:`snakejax.anneal.anneal_scan`, restart strategy by
+Each *point* is one annealing run (:func:`snakejax.search.anneal.anneal_scan`, restart strategy by
 default) with a fixed budget of ``--evals`` candidate evaluations: ``iterations = evals //
 population``, so populations are compared at equal cost.  The objective is the original's
 (forward speed, 0 if fallen) over ``--cycles`` march/pause cycles (default 1, a 5-s window,
 to keep a sweep affordable; the original used 3) at dt = 2 ms, float32.
 
 Batching.  Cooling and neighbour scale are traced leaves of
-:class:`~snakejax.anneal.AnnealConfig` and the seed is a key, so points that differ only in
+:class:`~snakejax.search.anneal.AnnealConfig` and the seed is a key, so points that differ only in
 those run as one ``jax.vmap(anneal_scan)`` over configs, ``--vmap-width`` at a time (the
 candidates of all of them form one batched rollout per iteration).  Population, N tents and
 the gait timing change shapes or the compiled program: each combination is a separate
@@ -138,15 +138,15 @@ def reevaluating(strategy, iterations: int, nudge: float = REEVAL_NUDGE):
 @functools.lru_cache(maxsize=16)
 def compiled_group(spec, layout, objective, n_steps, population, iterations, dt, slope, strategy_name):
     """The jitted ``run(configs, keys)`` for one static group: ``configs`` an
-    :class:`~snakejax.anneal.AnnealConfig` whose traced leaves have a leading axis W and
-    ``keys`` (W, 2).  Returns per point the final :class:`~snakejax.anneal.AnnealState` and
-    the stacked :class:`~snakejax.anneal.IterationRecord` (W, iterations + 1): ``iterations``
+    :class:`~snakejax.search.anneal.AnnealConfig` whose traced leaves have a leading axis W and
+    ``keys`` (W, 2).  Returns per point the final :class:`~snakejax.search.anneal.AnnealState` and
+    the stacked :class:`~snakejax.search.anneal.IterationRecord` (W, iterations + 1): ``iterations``
     of search, then the re-evaluation (:func:`reevaluating`)."""
     import jax
     import jax.numpy as jnp
 
     from snakejax import ContactParams, anneal
-    from snakejax.evaluate import evaluate_one
+    from snakejax.task.evaluate import evaluate_one
 
     f = jnp.float32
     lo, hi = (jnp.asarray(b, f) for b in layout.bounds())

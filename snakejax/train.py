@@ -32,13 +32,13 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from . import anneal
-from .controller import ControllerLayout
-from .controller_io import save_controller
-from .evaluate import DEFAULT_DT, evaluate
-from .gait import GaitConfig
-from .objective import ObjectiveConfig, horizon_steps
-from .spec import WormSpec
+from .control.controller import ControllerLayout
+from .control.files import save_controller
+from .control.gait import GaitConfig
+from .model.spec import WormSpec
+from .search import anneal
+from .task.evaluate import DEFAULT_DT, evaluate
+from .task.objective import ObjectiveConfig, horizon_steps
 
 AGGREGATES = ("mean", "min")
 STRATEGIES = {"restart": anneal.RestartAnnealing, "metropolis": anneal.MetropolisAnnealing}
@@ -381,7 +381,7 @@ def train(config: TrainConfig, out, resume: bool = False, progress: bool = True,
         config=dataclasses.asdict(config),
     )
     if figures:
-        from . import figures as fig
+        from .viz import figures as fig
 
         fig.learning_curve(history, out / "learning_curve.png")
         fig.control_functions(best, trainer.layout, out / "controls.png")

@@ -5,8 +5,8 @@ import json
 import pytest
 
 from snakejax.cli import main
-from snakejax.controller import lee2009
-from snakejax.controller_io import save_controller
+from snakejax.control.controller import lee2009
+from snakejax.control.files import save_controller
 
 KEYS = {"speed", "body_lengths_per_s", "distance", "time", "fell", "blew_up", "score", "completed", "controller"}
 

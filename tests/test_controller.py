@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 import snakejax as sj
-from snakejax.controller import (
+from snakejax.control.controller import (
     AMPLITUDE,
     LEE2009_PERIOD,
     LEE2009_WEIGHTS,
@@ -20,7 +20,7 @@ from snakejax.controller import (
     lee2009,
     tent_basis,
 )
-from snakejax.controller_io import controller_from_dict, controller_to_dict, load_controller, resolve_controller
+from snakejax.control.files import controller_from_dict, controller_to_dict, load_controller, resolve_controller
 
 F64 = jnp.float64
 
@@ -165,7 +165,7 @@ def test_controller_file_round_trip_and_errors(tmp_path):
     with pytest.raises(ValueError, match="unknown controller"):
         resolve_controller("lee2010")
     bad = tmp_path / "bad.json"
-    bad.write_text('{"format": "snakejax.controller", "params": [0.1, ')
+    bad.write_text('{"format": "snakejax.control.controller", "params": [0.1, ')
     with pytest.raises(ValueError, match="not valid JSON"):
         load_controller(bad)
     good = controller_to_dict(lee2009(), name="x")

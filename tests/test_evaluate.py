@@ -7,10 +7,10 @@ import numpy as np
 import pytest
 
 import snakejax as sj
-from snakejax.controller import ControllerLayout, lee2009
-from snakejax.evaluate import DEFAULT_DT, as_records, compiled_evaluator, evaluate
-from snakejax.gait import GaitConfig
-from snakejax.objective import ObjectiveConfig, Outcome
+from snakejax.control.controller import ControllerLayout, lee2009
+from snakejax.control.gait import GaitConfig
+from snakejax.task.evaluate import DEFAULT_DT, as_records, compiled_evaluator, evaluate
+from snakejax.task.objective import ObjectiveConfig, Outcome
 
 SHORT = ObjectiveConfig(gait=GaitConfig(march_time=0.4, max_pause=0.2), n_cycles=1)
 FIELDS = list(Outcome.__dataclass_fields__)
@@ -47,19 +47,19 @@ def test_result_independent_of_batch_size_and_position(engine, dtype):
     # Same static config, other slope: the compiled function is reused.
     fn = compiled_evaluator(
         sj.WormSpec(), ControllerLayout(), SHORT, sj.horizon_steps(SHORT, DEFAULT_DT), jnp.dtype(dtype).name, engine,
-        False,  # a chunk of 4 is not a multiple of snakejax.soa.FAST_MATH_LANES: compiled plain
+        False,  # a chunk of 4 is not a multiple of snakejax.physics.soa.FAST_MATH_LANES: compiled plain
     )
     evaluate(theta, **{**kw, "slope": 0.0})
     assert fn._cache_size() == 1
 
 
 def test_soa_default_chunk_grows_with_the_batch_without_changing_bits():
-    from snakejax.evaluate import SOA_CHUNKS, default_chunk
+    from snakejax.task.evaluate import SOA_CHUNKS, default_chunk
 
     assert [default_chunk("soa", b) for b in (1, 64, 65, 300, 5000)] == [64, 64, 256, 1024, 1024]
     assert default_chunk("soa", 100, n_devices=2) == 128 and default_chunk("vmap", 5000) == 16
     assert SOA_CHUNKS == tuple(sorted(SOA_CHUNKS))
-    from snakejax.soa import fast_math_safe
+    from snakejax.physics.soa import fast_math_safe
 
     assert fast_math_safe(64) and fast_math_safe(128, 2) and not fast_math_safe(64, 2) and not fast_math_safe(16)
     assert not fast_math_safe(129, 2)
@@ -115,7 +115,7 @@ def test_lanes_of_a_chunk_agree_bit_for_bit_over_a_chaotic_horizon(engine, chunk
     ``jnp.linalg.solve``); over three cycles the chaotic rollout turned that into 4.58 vs
     4.63 length units for this very controller and batch.  Every lane must now agree, for
     the SoA engine both with fast math (chunk 64) and without (chunk 16, not a multiple of
-    ``snakejax.soa.FAST_MATH_LANES``, where fast math would split lanes 8–15 off)."""
+    ``snakejax.physics.soa.FAST_MATH_LANES``, where fast math would split lanes 8–15 off)."""
     import jax
 
     theta = np.asarray(sj.load_controller(ROOT / "docs" / "controllers" / "default_seed0.json").params)

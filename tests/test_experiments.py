@@ -54,7 +54,7 @@ def test_slopes_quick_trains_robust_controller_and_writes_table(tmp_path):
     stdout = _run("slopes.py", "--out", str(out), "--train-robust", "--controller", "lee2009")
     assert "speed along the slope" in stdout
     best = out / "robust" / "best_controller.json"
-    assert best.is_file() and json.loads(best.read_text())["format"] == "snakejax.controller"
+    assert best.is_file() and json.loads(best.read_text())["format"] == "snakejax.control.controller"
     cfg = json.loads((out / "robust" / "config.json").read_text())
     assert cfg["slope"] == 0.0 and cfg["extra_slopes"] == [0.1, 0.2]
     _png(out / "advance_vs_slope.png")

@@ -7,8 +7,8 @@ import numpy as np
 import pytest
 
 import snakejax as sj
-from snakejax.controller import ControllerLayout, lee2009
-from snakejax.gait import (
+from snakejax.control.controller import ControllerLayout, lee2009
+from snakejax.control.gait import (
     GaitCarry,
     GaitConfig,
     MarchPause,
@@ -17,7 +17,7 @@ from snakejax.gait import (
     pd_pause_torque,
     settled,
 )
-from snakejax.objective import ObjectiveConfig, horizon_steps, rollout
+from snakejax.task.objective import ObjectiveConfig, horizon_steps, rollout
 
 F32 = jnp.float32
 DT = 2e-3

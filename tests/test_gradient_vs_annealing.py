@@ -80,7 +80,7 @@ def test_smoke_small_worm_writes_every_output(tmp_path):
 @pytest.mark.slow
 def test_quick_mode_writes_every_output(tmp_path):
     _run(tmp_path)
-    from snakejax.optimize import evosax_available
+    from snakejax.search.optimize import evosax_available
 
     rows, _ = _check_outputs(tmp_path, 19 if evosax_available() else 17)
     families = {r["family"] for r in rows}

@@ -34,8 +34,8 @@ import numpy as np
 import pytest
 
 import snakejax as sj
-from snakejax import spatial
-from snakejax.mjcf import worm_mjcf
+from snakejax.physics import spatial
+from snakejax.model.mjcf import worm_mjcf
 
 mujoco = pytest.importorskip("mujoco")
 

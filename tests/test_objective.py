@@ -9,11 +9,11 @@ import numpy as np
 import pytest
 
 import snakejax as sj
-from snakejax import spatial
-from snakejax.controller import ControllerLayout, lee2009
-from snakejax.gait import GaitConfig
-from snakejax.kinematics import forward_kinematics, point_positions
-from snakejax.objective import ObjectiveConfig, horizon_steps, rollout, segment_roll_sin
+from snakejax.physics import spatial
+from snakejax.control.controller import ControllerLayout, lee2009
+from snakejax.control.gait import GaitConfig
+from snakejax.physics.kinematics import forward_kinematics, point_positions
+from snakejax.task.objective import ObjectiveConfig, horizon_steps, rollout, segment_roll_sin
 
 F32 = jnp.float32
 DT = 2e-3

@@ -17,9 +17,9 @@ SCRIPT = textwrap.dedent(
     import numpy as np
     import snakejax as sj
     from snakejax import sharding, soa
-    from snakejax.controller import ControllerLayout
-    from snakejax.gait import GaitConfig
-    from snakejax.objective import ObjectiveConfig
+    from snakejax.control.controller import ControllerLayout
+    from snakejax.control.gait import GaitConfig
+    from snakejax.task.objective import ObjectiveConfig
 
     assert len(jax.devices()) == 2, jax.devices()
     spec = sj.WormSpec(n_segments=4, n_muscles=3)
@@ -51,7 +51,7 @@ SCRIPT = textwrap.dedent(
                                   atol=1e-14, equal_nan=True))
                  for k in ("score", "speed", "time", "max_roll", "fell", "completed"))
     # snakejax.evaluate splits each chunk over the devices by itself: same bits as one device.
-    from snakejax.evaluate import evaluate
+    from snakejax.task.evaluate import evaluate
     # (A different program than evaluate's own, so compared to rounding in float64.)
     th16 = np.asarray(layout.sample(jax.random.PRNGKey(2), (16,), jnp.float64))
     e_got = evaluate(th16, spec=spec, config=cfg, dtype=jnp.float64, chunk_size=16)

@@ -10,8 +10,8 @@ import pytest
 
 import snakejax as sj
 from snakejax import gradients, smoothing
-from snakejax.gait import GaitConfig
-from snakejax.objective import ObjectiveConfig, horizon_steps
+from snakejax.control.gait import GaitConfig
+from snakejax.task.objective import ObjectiveConfig, horizon_steps
 
 F64 = jnp.float64
 

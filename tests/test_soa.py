@@ -7,14 +7,14 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from snakejax.model.terrain import Plane
 
 import snakejax as sj
-from snakejax import soa
-from snakejax.controller import ControllerLayout, lee2009
-from snakejax.gait import GaitConfig
-from snakejax.kinematics import forward_kinematics, point_positions
-from snakejax.objective import ObjectiveConfig, rollout
-from snakejax.terrain import Plane
+from snakejax.physics import soa
+from snakejax.control.controller import ControllerLayout, lee2009
+from snakejax.control.gait import GaitConfig
+from snakejax.physics.kinematics import forward_kinematics, point_positions
+from snakejax.task.objective import ObjectiveConfig, rollout
 
 F64 = jnp.float64
 FIELDS = ("pos", "quat", "vel", "q", "qd", "anchor", "time")
@@ -54,7 +54,7 @@ def test_step_matches_reference_f64():
     system = sj.make_system(sj.WormSpec(n_segments=3, n_muscles=2), terrain=Plane(0.15), dtype=F64)
     states = _batch(system, 4, 1, clearance=-0.01)
     tau = jnp.asarray(np.random.default_rng(2).normal(0, 20, (4, 2)))
-    ref, dref = jax.vmap(lambda s, t: sj.integrate.step_with_depth(system, s, t, 2e-3))(states, tau)
+    ref, dref = jax.vmap(lambda s, t: sj.physics.integrator.step_with_depth(system, s, t, 2e-3))(states, tau)
     new, d = jax.jit(lambda s, t: soa.step_with_depth(system, s, t, 2e-3))(soa.to_soa(states), tau.T)
     _assert_states_close(ref, soa.from_soa(new), 1e-12)
     np.testing.assert_allclose(d, dref, rtol=1e-12, atol=1e-15)
@@ -64,7 +64,7 @@ def test_step_matches_reference_f64():
 @pytest.mark.parametrize("fast_math", [False, True])
 def test_rollout_200_steps_matches_reference_f64(fast_math):
     """200 steps on a slope with contact, sticking anchors and joint limits engaged, compiled
-    plain and with :data:`snakejax.soa.FAST_MATH_OPTIONS` (what ``evaluate`` runs)."""
+    plain and with :data:`snakejax.physics.soa.FAST_MATH_OPTIONS` (what ``evaluate`` runs)."""
     system = sj.make_system(terrain=Plane(0.2), dtype=F64)
     B, n = 3, 200
     states = _batch(system, B, 3, clearance=0.01, qmax=1.45)

@@ -91,7 +91,7 @@ def test_corrupt_or_mismatched_checkpoint_is_reported(tmp_path, capsys):
 
 
 def test_multi_slope_objective_aggregates(tmp_path):
-    from snakejax.controller import lee2009
+    from snakejax.control.controller import lee2009
     from snakejax.train import TrainConfig, Trainer
 
     timing = dict(march_time=0.4, max_pause=0.2, n_cycles=1)
@@ -117,7 +117,7 @@ def test_multi_slope_objective_aggregates(tmp_path):
 
 
 def test_replicas_average_nudged_copies():
-    from snakejax.controller import lee2009
+    from snakejax.control.controller import lee2009
     from snakejax.train import TrainConfig, Trainer
 
     timing = dict(march_time=0.4, max_pause=0.2, n_cycles=1)
@@ -145,10 +145,10 @@ def test_animate_cli_renders_a_gif(tmp_path, capsys):
 
 
 def test_the_recorded_motion_is_the_scored_one():
-    from snakejax.controller import lee2009
-    from snakejax.evaluate import evaluate, evaluate_trajectory
-    from snakejax.gait import GaitConfig
-    from snakejax.objective import ObjectiveConfig
+    from snakejax.control.controller import lee2009
+    from snakejax.control.gait import GaitConfig
+    from snakejax.task.evaluate import evaluate, evaluate_trajectory
+    from snakejax.task.objective import ObjectiveConfig
 
     cfg = ObjectiveConfig(gait=GaitConfig(march_time=0.6, max_pause=0.3), n_cycles=2)
     scored = evaluate(lee2009(), config=cfg)

@@ -14,12 +14,13 @@ import numpy as np
 
 jax.config.update("jax_enable_x64", True)
 
-import snakejax as sj  # noqa: E402
 from snakejax.controller import ControllerLayout, lee2009  # noqa: E402
 from snakejax.gait import GaitConfig  # noqa: E402
 from snakejax.kinematics import forward_kinematics, point_positions  # noqa: E402
 from snakejax.objective import ObjectiveConfig, rollout  # noqa: E402
 from snakejax.terrain import Plane  # noqa: E402
+
+import snakejax as sj  # noqa: E402
 
 F64 = jnp.float64
 FIELDS = ("pos", "quat", "vel", "q", "qd", "anchor", "time")

@@ -4,7 +4,7 @@ Comparing a dozen optimizers fairly needs (i) the same objective for all, (ii) e
 accounting of what each spent, and (iii) no per-optimizer recompilation of the rollout
 (each compile of a rollout program takes tens of seconds on a CPU).  :class:`Ledger`
 compiles two batched programs once — the rollout's value and its value-and-gradient (in
-:mod:`snakejax.gradients`' mode) on fixed-size chunks — and exposes the objective to the
+:mod:`snakejax.task.gradients`' mode) on fixed-size chunks — and exposes the objective to the
 optimizer libraries as a JAX function, :meth:`Ledger.problem`'s loss, that calls them
 through ``jax.pure_callback`` (batched over ``vmap`` with ``vmap_method="broadcast_all"``)
 and has a ``jax.custom_vjp`` whose forward rule fetches value and gradient together.  Every
@@ -13,7 +13,7 @@ calls) therefore runs its own logic in JAX while each rollout is counted exactly
 
 Every evaluated row is recorded (:meth:`Ledger.table`): the run id it was charged to, the
 kind (value or value-and-gradient), its score and surrogate, and the wall time.  Costs in
-simulated steps follow the :class:`~snakejax.optimize.CostModel` (a gradient row costs
+simulated steps follow the :class:`~snakejax.search.optimize.CostModel` (a gradient row costs
 ``gradient_factor`` × ``n_steps``).  :meth:`Ledger.curves` turns the records into
 best-score-so-far curves against charged steps and wall time, truncated at a budget, so
 that every method is compared at exactly the same budget even where a library overruns it
@@ -34,9 +34,9 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from . import gradients
-from .controller import ControllerLayout
-from .objective import ObjectiveConfig, rollout
+from ..control.controller import ControllerLayout
+from ..task import gradients
+from ..task.objective import ObjectiveConfig, rollout
 from .optimize import CostModel, Problem
 
 KIND_VALUE = 0
@@ -52,10 +52,10 @@ class Ledger:
         layout, config: controller layout and objective settings.
         chunk: rows per compiled call (a call of M rows runs ceil(M/chunk) chunks, the last
             padded; padding is not charged).
-        mode: gradient mode (:data:`snakejax.gradients.MODES`).
+        mode: gradient mode (:data:`snakejax.task.gradients.MODES`).
         checkpoint_every: reverse mode's block length (``"auto"``: √n).
         gradient_factor: charge of a value-and-gradient in forward passes (default: the
-            measured :data:`snakejax.gradients.REVERSE_COST` / ``FORWARD_COST``; see
+            measured :data:`snakejax.task.gradients.REVERSE_COST` / ``FORWARD_COST``; see
             :meth:`measure_gradient_factor`).
     """
 
@@ -219,7 +219,7 @@ class Ledger:
         return loss
 
     def problem(self, dtype=None) -> Problem:
-        """The :class:`~snakejax.optimize.Problem` (loss = −surrogate, args = the run id (),
+        """The :class:`~snakejax.search.optimize.Problem` (loss = −surrogate, args = the run id (),
         int32) over the controller box, charged by :attr:`cost`.  Forward-mode libraries
         (optimistix's ``autodiff_mode="fwd"``) are not supported through the callback:
         the problem's mode is ``"reverse"`` whatever the ledger computes inside."""

@@ -1,7 +1,7 @@
 """Gradients of the objective with respect to the 3N+1 controller parameters.
 
-The objective (:func:`snakejax.objective.rollout`) is a scan of ``n_steps`` simulator steps;
-its value is one scalar of the :class:`~snakejax.objective.Outcome` (the smooth ``surrogate``
+The objective (:func:`snakejax.task.objective.rollout`) is a scan of ``n_steps`` simulator steps;
+its value is one scalar of the :class:`~snakejax.task.objective.Outcome` (the smooth ``surrogate``
 by default, or ``score``, ``speed``, ``distance``) and the parameters are the flat
 controller vector θ (``ControllerLayout.n_params`` = 28 for the default worm).  Two ways to
 differentiate it:
@@ -34,7 +34,7 @@ the smaller working set), ~4× cheaper than forward mode over 28 directions, and
 stays at a few MiB over the full 15-s horizon where plain reverse mode needs 177 MiB per
 rollout.  :data:`REVERSE_COST` / :data:`FORWARD_COST` hold the measured ratios; budgets in
 simulated steps charge a value-and-gradient at that many forward passes
-(:class:`snakejax.optimize.CostModel`; ``experiments/gradient_vs_annealing.py`` re-measures
+(:class:`snakejax.search.optimize.CostModel`; ``experiments/gradient_vs_annealing.py`` re-measures
 the ratio on its own compiled programs).  The ratio depends on the batch (forward passes
 vectorise over a batch better than backward passes do on a CPU).
 
@@ -51,7 +51,7 @@ Lyapunov exponent of ≈ 4–5 /s while marching), so these gradients are *exact
 of a function that is smooth only on a scale that shrinks like e^(−λT); over ≤ 0.5 s they
 match finite differences (``tests/test_gradients.py``), over the full horizon they are
 enormous and uninformative.  ``experiments/gradient_vs_annealing.py`` measures where the
-cross-over lies; :mod:`snakejax.smoothing` gives the smoothed alternative.
+cross-over lies; :mod:`snakejax.search.smoothing` gives the smoothed alternative.
 """
 
 from __future__ import annotations
@@ -66,8 +66,8 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, ArrayLike, Float
 
-from .controller import ControllerLayout
-from .model import System
+from ..control.controller import ControllerLayout
+from ..model.system import System
 from .objective import ObjectiveConfig, Outcome, rollout
 
 MODES = ("reverse", "forward")
@@ -150,8 +150,8 @@ def objective(
     """The objective as a function ``θ (P,) -> (value, Outcome)`` (for ``has_aux=True``).
 
     Args:
-        system, dt, n_steps, layout, config: as :func:`snakejax.objective.rollout`.
-        target: which :class:`~snakejax.objective.Outcome` field is the value: one of
+        system, dt, n_steps, layout, config: as :func:`snakejax.task.objective.rollout`.
+        target: which :class:`~snakejax.task.objective.Outcome` field is the value: one of
             :data:`TARGETS` (``"surrogate"``, default, is the one to differentiate: ``score``
             jumps to 0 when the worm falls).
         checkpoint_every: ``None`` (store every step), an int k, or ``"auto"`` (k ≈ √n).
@@ -187,8 +187,8 @@ def rollout_value_and_grad(
     Traceable and vmappable over θ (and over ``system``'s leaves and ``dt``).
 
     Args:
-        system, theta, dt, n_steps, layout, config: as :func:`snakejax.objective.rollout`.
-        target: the differentiated :class:`~snakejax.objective.Outcome` field (default the
+        system, theta, dt, n_steps, layout, config: as :func:`snakejax.task.objective.rollout`.
+        target: the differentiated :class:`~snakejax.task.objective.Outcome` field (default the
             smooth ``surrogate``; use ``GaitConfig(pause="pd", switching="smooth")`` so the
             whole rollout is smooth in θ).
         mode: ``"reverse"`` or ``"forward"`` (default :data:`DEFAULT_MODE`).
@@ -197,7 +197,7 @@ def rollout_value_and_grad(
             every step.
 
     Returns:
-        ``(outcome, grad)``: the full :class:`~snakejax.objective.Outcome` and
+        ``(outcome, grad)``: the full :class:`~snakejax.task.objective.Outcome` and
         ``d outcome.<target> / dθ`` (P,), in target units per parameter unit (weights are
         dimensionless, the period is in s).
     """

@@ -25,7 +25,7 @@ import math
 
 import numpy as np
 
-from .evaluate import DEFAULT_DT
+from ..task.evaluate import DEFAULT_DT
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -42,10 +42,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from .controller_io import resolve_controller
-    from .evaluate import as_records, evaluate
-    from .model import ContactParams
-    from .objective import ObjectiveConfig, horizon_steps
+    from ..control.files import resolve_controller
+    from ..model.system import ContactParams
+    from ..task.evaluate import as_records, evaluate
+    from ..task.objective import ObjectiveConfig, horizon_steps
 
     saved = resolve_controller(args.controller)
     for name in ("slope", "dt"):

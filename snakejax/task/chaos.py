@@ -13,7 +13,7 @@
 * :func:`slice_points` — points ``θ + t·d`` along unit directions d, for 1-D slices of the
   objective at scales from 1e-9 to 1e-1 (float64 needed below ~1e-7).
 
-The march uses :class:`snakejax.gait.MarchPause` with one long march (no pause) so a
+The march uses :class:`snakejax.control.gait.MarchPause` with one long march (no pause) so a
 horizon of a few periods is a few periods of the controller itself.
 """
 
@@ -25,12 +25,12 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, ArrayLike, Float
 
-from .controller import ControllerLayout
-from .gait import GaitConfig, MarchPause
-from .integrate import simulate
-from .model import System
-from .quantities import center_of_mass
-from .state import State, initial_state
+from ..control.controller import ControllerLayout
+from ..control.gait import GaitConfig, MarchPause
+from ..model.state import State, initial_state
+from ..model.system import System
+from ..physics.integrator import simulate
+from ..physics.quantities import center_of_mass
 
 
 class TangentRecords(eqx.Module):

@@ -8,11 +8,11 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from .controller import ControllerLayout
-from .evaluate import evaluate_trajectory
-from .objective import ObjectiveConfig
+from ..control.controller import ControllerLayout
+from ..model.spec import WormSpec
+from ..task.evaluate import evaluate_trajectory
+from ..task.objective import ObjectiveConfig
 from .render import _mpl, gait_figure, save_gif
-from .spec import WormSpec
 
 
 def learning_curve(history: list[dict], path=None):
@@ -69,7 +69,7 @@ def gait_trajectory(theta, layout: ControllerLayout, spec: WormSpec, objective: 
                     friction=1.0, dt=2e-3, dtype="float32", frame_dt=0.04):
     """The scored march/pause motion of ``theta``: (system, outcome, recorded states, frame dt).
 
-    Runs :func:`snakejax.evaluate.evaluate_trajectory`, i.e. the evaluation's own batched
+    Runs :func:`snakejax.task.evaluate.evaluate_trajectory`, i.e. the evaluation's own batched
     step loop, so the picture is the rollout that produced the score (a re-simulation
     compiled differently would, through the chaos, end elsewhere).
     """

@@ -1,9 +1,9 @@
 """Controller files: JSON holding a flat parameter vector, its layout and the worm it was learned for.
 
-Format (``"format": "snakejax.controller"``, ``"version": 1``)::
+Format (``"format": "snakejax.control.controller"``, ``"version": 1``)::
 
     {
-      "format": "snakejax.controller",
+      "format": "snakejax.control.controller",
       "version": 1,
       "name": "lee2009",                     # optional label
       "n_nodes": 9,                          # N, tent functions per muscle
@@ -29,10 +29,10 @@ import os
 
 import numpy as np
 
+from ..model.spec import WormSpec
 from .controller import PRESETS, ControllerLayout
-from .spec import WormSpec
 
-FORMAT = "snakejax.controller"
+FORMAT = "snakejax.control.controller"
 VERSION = 1
 
 
@@ -42,8 +42,8 @@ class SavedController:
 
     Attributes:
         params: (n_params,) float64 flat vector.
-        layout: its :class:`~snakejax.controller.ControllerLayout`.
-        spec: the :class:`~snakejax.spec.WormSpec` it was learned for.
+        layout: its :class:`~snakejax.control.controller.ControllerLayout`.
+        spec: the :class:`~snakejax.model.spec.WormSpec` it was learned for.
         name: a label (preset name or file stem).
     """
 

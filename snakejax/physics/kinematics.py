@@ -6,8 +6,8 @@ import equinox as eqx
 import jax.numpy as jnp
 from jaxtyping import Array, Float
 
+from ..model.system import System
 from . import spatial
-from .model import System
 
 
 class Kinematics(eqx.Module):

@@ -10,9 +10,9 @@ from __future__ import annotations
 import jax.numpy as jnp
 from jaxtyping import Array, Float
 
+from ..model.system import System
 from . import spatial
 from .kinematics import Kinematics
-from .model import System
 
 
 def passive_torques(system: System, q: Float[Array, " nj"], qd: Float[Array, " nj"]) -> Float[Array, " nj"]:

@@ -5,8 +5,8 @@ from __future__ import annotations
 import jax.numpy as jnp
 from jaxtyping import Array, Float
 
+from ..model.system import System
 from .kinematics import forward_kinematics, world_com_velocities
-from .model import System
 
 
 def center_of_mass(system: System, state) -> Float[Array, "3"]:

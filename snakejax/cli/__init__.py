@@ -13,16 +13,16 @@ import os
 import sys
 
 COMMANDS = {
-    "demo": ("snakejax.demo", "simulate a travelling-wave gait and write a side-view figure and a GIF"),
-    "evaluate": ("snakejax.evaluate_cli", "score a controller (preset or JSON file) with the original's objective"),
+    "demo": ("snakejax.cli.demo", "simulate a travelling-wave gait and write a side-view figure and a GIF"),
+    "evaluate": ("snakejax.cli.evaluate", "score a controller (preset or JSON file) with the original's objective"),
     "train": ("snakejax.train", "learn a gait with batched simulated annealing (the main job)"),
-    "animate": ("snakejax.animate", "render the gait GIF of a controller (preset or JSON file)"),
+    "animate": ("snakejax.cli.animate", "render the gait GIF of a controller (preset or JSON file)"),
 }
 
 
 def _use_host_devices(n: int) -> None:
     """Split the CPU into ``n`` XLA host devices (one core each) before jax starts, so that
-    batched evaluation shards its candidates over them (:mod:`snakejax.sharding`)."""
+    batched evaluation shards its candidates over them (:mod:`snakejax.task.sharding`)."""
     if n < 1:
         raise ValueError(f"--devices must be >= 1, got {n}")
     if n == 1:

@@ -16,12 +16,12 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Bool, Float
 
+from ..model.state import State, check_state
+from ..model.system import System
 from . import spatial
 from .contact import contact_forces
 from .dynamics import forward_dynamics, gravity_wrenches, passive_torques
 from .kinematics import forward_kinematics
-from .model import System
-from .state import State, check_state
 
 METHODS = ("semi_implicit", "rk4")
 

@@ -1,11 +1,11 @@
 """Shard the candidate batch of the SoA engine across devices.
 
 :func:`shard_batch` places every leaf of a batch-last pytree (an
-:class:`~snakejax.soa.SoAState`, torques ``(n, nj, B)``, controllers transposed to
+:class:`~snakejax.physics.soa.SoAState`, torques ``(n, nj, B)``, controllers transposed to
 ``(P, B)``...) on a 1-D :class:`jax.sharding.Mesh` over ``jax.devices()``, split along its
 **last** axis, padding B up to a multiple of the device count by repeating the last
 candidate.  :func:`sharded_simulate` and :func:`sharded_rollout` run
-:func:`snakejax.soa.simulate_soa` / :func:`snakejax.soa.rollout_soa` under ``jax.jit``
+:func:`snakejax.physics.soa.simulate_soa` / :func:`snakejax.physics.soa.rollout_soa` under ``jax.jit``
 on the sharded arrays; since every operation of the engine is elementwise per candidate,
 XLA partitions the step without any communication, and results equal the unsharded
 run's: bit-identical when both the batch and the per-device batch are whole multiples of
@@ -33,7 +33,7 @@ import jax.numpy as jnp
 import numpy as np
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
-from . import soa
+from ..physics import soa
 
 AXIS = "batch"
 
@@ -102,9 +102,9 @@ def _n_shards(mesh: Mesh | None) -> int:
 
 
 def sharded_simulate(system, state: soa.SoAState, torques, dt, n_steps: int, mesh: Mesh | None = None, **kw):
-    """:func:`snakejax.soa.simulate_soa` with torques (n_steps, nj, B), batch sharded over ``mesh``.
+    """:func:`snakejax.physics.soa.simulate_soa` with torques (n_steps, nj, B), batch sharded over ``mesh``.
 
-    Returns the :class:`~snakejax.soa.SoATrajectory` with the padding removed.
+    Returns the :class:`~snakejax.physics.soa.SoATrajectory` with the padding removed.
     """
     (s, tq), B = shard_batch((state, jnp.asarray(torques, system.dtype)), mesh)
     fm = soa.fast_math_safe(s.batch, _n_shards(mesh))
@@ -113,9 +113,9 @@ def sharded_simulate(system, state: soa.SoAState, torques, dt, n_steps: int, mes
 
 
 def sharded_rollout(system, thetas, dt, n_steps: int, mesh: Mesh | None = None, **kw):
-    """:func:`snakejax.soa.rollout_soa` for thetas (B, n_params), candidates sharded over ``mesh``.
+    """:func:`snakejax.physics.soa.rollout_soa` for thetas (B, n_params), candidates sharded over ``mesh``.
 
-    Returns the :class:`~snakejax.objective.Outcome` with (B,) fields.
+    Returns the :class:`~snakejax.task.objective.Outcome` with (B,) fields.
     """
     th_t, B = shard_batch(jnp.asarray(thetas, system.dtype).T, mesh)
     fm = soa.fast_math_safe(th_t.shape[-1], _n_shards(mesh))

@@ -3,7 +3,7 @@
 A :class:`WormSpec` holds everything that fixes array *shapes* (number of segments, joints,
 muscles, contact points).  It is hashable and is never traced.  Everything that may be
 vmapped over (masses, damping, limits, contact constants, terrain slope, gravity) lives in
-the traced :class:`snakejax.model.System` built from it.
+the traced :class:`snakejax.model.system.System` built from it.
 
 Conventions (units: the cube side is the length unit, segment mass is the mass unit,
 time in seconds, so forces are mass·length/s² and torques mass·length²/s²):

@@ -1,6 +1,6 @@
 """Batch-last structure-of-arrays (SoA) engine: the reference physics, vectorised over candidates.
 
-The reference step (:func:`snakejax.integrate.step_with_depth`, ``method="semi_implicit"``)
+The reference step (:func:`snakejax.physics.integrator.step_with_depth`, ``method="semi_implicit"``)
 is written for one worm with small 3×3/6×6 matrix products and is batched with ``vmap``;
 XLA:CPU then executes hundreds of tiny batched dots per step and is overhead-bound.  This
 module implements **the same equations** (forward kinematics, penalty contact with
@@ -10,7 +10,7 @@ map on the base orientation, blow-up freezing) on arrays whose **last** axis is 
 candidate batch ``B``:
 
 ==============  ==================  ==================================================
-field           shape               meaning (as :class:`snakejax.state.State`)
+field           shape               meaning (as :class:`snakejax.model.state.State`)
 ==============  ==================  ==================================================
 ``pos``         (3, B)              base COM, world (length)
 ``quat``        (4, B)              base orientation (w, x, y, z), body → world
@@ -27,7 +27,7 @@ joints, rows and columns are Python loops that unroll at trace time).  There is 
 loops over ``B``, and every candidate's arithmetic is independent of its batch position
 (bit-identical results for a candidate in any lane of any batch size).
 
-**Constant folding.**  Leaves of the :class:`~snakejax.model.System` that are concrete when
+**Constant folding.**  Leaves of the :class:`~snakejax.model.system.System` that are concrete when
 traced (e.g. a system closed over by ``jit``) become Python floats, and products with
 exact 0 and ±1 are dropped at trace time.  With the default spec every hinge turns about
 +y, so the joint rotation has five non-zero entries and the motion subspace two; the
@@ -42,10 +42,10 @@ be a scalar or ``(B,)``).
 
 Entry points: :func:`to_soa` / :func:`from_soa` (reference ``State`` batch ↔ SoA),
 :func:`step` / :func:`step_with_depth`, :func:`simulate_soa` (array, function or
-:class:`SoAPolicy` torques, with blow-up detection as :func:`snakejax.integrate.simulate`)
+:class:`SoAPolicy` torques, with blow-up detection as :func:`snakejax.physics.integrator.simulate`)
 :func:`jit` (``jax.jit`` with the fast-math XLA:CPU options this engine is tuned for) and
-:func:`rollout_soa` (the march/pause objective of :func:`snakejax.objective.rollout`
-for a batch of flat controllers, returning the same :class:`~snakejax.objective.Outcome`
+:func:`rollout_soa` (the march/pause objective of :func:`snakejax.task.objective.rollout`
+for a batch of flat controllers, returning the same :class:`~snakejax.task.objective.Outcome`
 with ``(B,)`` fields).
 """
 
@@ -60,13 +60,13 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, ArrayLike, Bool, Float
 
-from .controller import ControllerLayout
-from .model import System
-from .objective import ObjectiveConfig, Outcome, score_outcome
-from .state import State
-from .terrain import Plane
+from ..control.controller import ControllerLayout
+from ..model.state import State
+from ..model.system import System
+from ..model.terrain import Plane
+from ..task.objective import ObjectiveConfig, Outcome, score_outcome
 
-_TINY = 1e-30  # as snakejax.contact._TINY
+_TINY = 1e-30  # as snakejax.physics.contact._TINY
 
 # -------------------------------------------------------------------------------------------
 # Trace-time scalar algebra.  A "scalar" is a Python float (a constant known at trace time)
@@ -349,7 +349,7 @@ def broadcast_soa(state: State, batch: int) -> SoAState:
 def check_soa_state(system: System, state: SoAState) -> int:
     """Raise ``ValueError`` naming the field if ``state`` has the wrong shape for ``system``; return B."""
     if not isinstance(state, SoAState):
-        raise TypeError(f"expected an SoAState (see snakejax.soa.to_soa), got {type(state).__name__}")
+        raise TypeError(f"expected an SoAState (see snakejax.physics.soa.to_soa), got {type(state).__name__}")
     spec = system.spec
     nb, nj, P = spec.n_segments, spec.n_joints, system.contact_points.shape[0]
     if jnp.ndim(state.time) != 1:
@@ -530,7 +530,7 @@ class _Kin:
 
 
 def _contact(geo: _Geo, kin: _Kin, anchor):
-    """Penalty ground reaction (as :func:`snakejax.contact.contact_forces`) plus gravity.
+    """Penalty ground reaction (as :func:`snakejax.physics.contact.contact_forces`) plus gravity.
 
     Returns ``(f_ext, new_anchor, depth)``: body-frame wrenches about each COM, six (nb, B)
     arrays ``[n; f]`` (contact + weight); anchors (3, nb, P, B); deepest penetration (B,).
@@ -588,7 +588,7 @@ def _contact(geo: _Geo, kin: _Kin, anchor):
 
 
 def _passive(geo: _Geo, q, qd):
-    """Joint damping + limit penalty (as :func:`snakejax.dynamics.passive_torques`), (nj, B)."""
+    """Joint damping + limit penalty (as :func:`snakejax.physics.dynamics.passive_torques`), (nj, B)."""
     over = jnp.maximum(q - geo.joint_upper, 0.0)
     under = jnp.maximum(geo.joint_lower - q, 0.0)
     beyond = (over > 0) | (under > 0)
@@ -599,7 +599,7 @@ def _passive(geo: _Geo, q, qd):
 
 
 def _aba(geo: _Geo, kin: _Kin, qd, tau, f_ext):
-    """Articulated-body algorithm (as :func:`snakejax.dynamics.forward_dynamics`), expanded.
+    """Articulated-body algorithm (as :func:`snakejax.physics.dynamics.forward_dynamics`), expanded.
 
     Spatial inertias are kept as 3×3 blocks ``[[A, Bm], [Bmᵀ, C]]``; the transform of an
     articulated inertia to the parent, ``Xᵀ Ia X`` with ``X = [[Eᵀ, 0], [−Eᵀ o×, Eᵀ]]``, is
@@ -793,7 +793,7 @@ def step_with_depth(
 
 def step(system: System, state: SoAState, tau: Float[Array, "nj B"], dt, method: str = "semi_implicit") -> SoAState:
     """Advance every candidate one semi-implicit Euler step of ``dt`` (s) under hinge torques
-    ``tau`` (nj, B): the reference :func:`snakejax.integrate.step`, batch last."""
+    ``tau`` (nj, B): the reference :func:`snakejax.physics.integrator.step`, batch last."""
     return step_with_depth(system, state, tau, dt, method)[0]
 
 
@@ -827,7 +827,7 @@ class _TimeFunction(SoAPolicy):
 
 
 class SoATrajectory(eqx.Module):
-    """Result of :func:`simulate_soa` (as :class:`snakejax.integrate.Trajectory`, batch last).
+    """Result of :func:`simulate_soa` (as :class:`snakejax.physics.integrator.Trajectory`, batch last).
 
     Attributes:
         states: SoA states every ``stride`` steps, leaves (n_steps // stride, ..., B).
@@ -861,7 +861,7 @@ def _is_ok(geo: _Geo, s: SoAState) -> Bool[Array, " B"]:
 
 
 def _scan(geo, state, policy_fn, carry0, dt, n_steps, stride, remat, unroll):
-    """The step loop of :func:`snakejax.integrate.simulate`; ``policy_fn(t, s, kin, pc)``."""
+    """The step loop of :func:`snakejax.physics.integrator.simulate`; ``policy_fn(t, s, kin, pc)``."""
     f = geo.dtype
     B = state.batch
 
@@ -872,7 +872,7 @@ def _scan(geo, state, policy_fn, carry0, dt, n_steps, stride, remat, unroll):
         kin = _Kin(geo, s)
         tau, pc_new = policy_fn(s.time, s, kin, pc)
         new, d = _step_kin(geo, s, kin, jnp.asarray(tau, f), dt)
-        # The clock is t0 + k·dt from a step counter, as in snakejax.integrate.simulate.
+        # The clock is t0 + k·dt from a step counter, as in snakejax.physics.integrator.simulate.
         k = k + 1
         new = eqx.tree_at(lambda x: x.time, new, t0 + k.astype(f) * dt)
         # Materialised once: XLA would otherwise fuse the whole check into every select below.
@@ -969,7 +969,7 @@ def simulate_soa(
 
 
 def _pause_torque(cfg, q, qd):
-    """:func:`snakejax.gait.pause_torque` on (nj, B)."""
+    """:func:`snakejax.control.gait.pause_torque` on (nj, B)."""
     if cfg.pause == "pd":
         return -cfg.pause_torque * jnp.tanh((cfg.kp * q + cfg.kd * qd) / cfg.pause_torque)
     if cfg.switching == "smooth":
@@ -1018,18 +1018,18 @@ def rollout_soa(
     unroll: int = 1,
     record_every: int | None = None,
 ) -> Outcome:
-    """:func:`snakejax.objective.rollout` for a batch of flat controllers ``thetas`` (B, n_params).
+    """:func:`snakejax.task.objective.rollout` for a batch of flat controllers ``thetas`` (B, n_params).
 
     Same gait (march/pause, hard or smooth switching), monitor (worst roll, end-of-window
-    COM snapshot) and scoring; returns an :class:`~snakejax.objective.Outcome` whose fields
+    COM snapshot) and scoring; returns an :class:`~snakejax.task.objective.Outcome` whose fields
     have shape (B,), as ``vmap(rollout)`` would.  ``state`` is one reference ``State`` (shared),
     a ``State`` batch or an :class:`SoAState` (default: :func:`snakejax.initial_state`).
 
     ``record_every=k`` (``n_steps`` a multiple of k) also returns the :class:`SoAState` every
     k steps, stacked on a leading axis — recorded by the very step loop that is scored (the
-    pictures of :func:`snakejax.evaluate.evaluate_trajectory`): ``(outcome, states)``.
+    pictures of :func:`snakejax.task.evaluate.evaluate_trajectory`): ``(outcome, states)``.
     """
-    from .state import initial_state
+    from ..model.state import initial_state
 
     layout = ControllerLayout(n_muscles=system.spec.n_muscles) if layout is None else layout
     config = ObjectiveConfig() if config is None else config

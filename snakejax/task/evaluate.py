@@ -1,7 +1,7 @@
 """Batched evaluation of many controllers: one compiled, vmapped rollout per static config.
 
 :func:`evaluate` scores B flat controller vectors (B, n_params) with
-:func:`snakejax.objective.rollout` and returns an :class:`~snakejax.objective.Outcome` whose
+:func:`snakejax.task.objective.rollout` and returns an :class:`~snakejax.task.objective.Outcome` whose
 leaves have shape (B,).  Terrain slope, friction and dt are traced arguments of the compiled
 function (changing them does not recompile); the worm spec, layout, objective config, step
 count and dtype are static and select the cached compiled function
@@ -15,13 +15,13 @@ fixed-size chunks of ``chunk_size`` candidates through one compiled function (pa
 last chunk with copies of the last candidate): a candidate's result is bit-for-bit the
 same whatever the batch size or its position in the batch.  Within a chunk every lane runs
 the same elementwise code: the floating base's 6×6 solve is an unrolled Cholesky
-(:func:`snakejax.spatial.spd_solve`) because ``jnp.linalg.solve`` there made lanes 8–15 of
+(:func:`snakejax.physics.spatial.spd_solve`) because ``jnp.linalg.solve`` there made lanes 8–15 of
 a 16-wide chunk round differently from lanes 0–7 (the same controller scored 0.781 in
 lanes 0–7 and 0.418 in lanes 8–15); ``tests/test_evaluate.py`` checks positions across
 the chunk.
 
 For sweeps (vmap over slope, friction or dt as well) use :func:`evaluate_one` or
-:func:`snakejax.objective.rollout` directly under your own ``vmap``.
+:func:`snakejax.task.objective.rollout` directly under your own ``vmap``.
 """
 
 from __future__ import annotations
@@ -34,21 +34,21 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import ArrayLike, Float
 
-from . import integrate
-from .controller import ControllerLayout
-from .model import ContactParams, make_system
+from ..control.controller import ControllerLayout
+from ..model.spec import WormSpec
+from ..model.system import ContactParams, make_system
+from ..model.terrain import Plane
+from ..physics import integrator as integrate
 from .objective import ObjectiveConfig, Outcome, horizon_steps, rollout
-from .spec import WormSpec
-from .terrain import Plane
 
 DEFAULT_DT: float = integrate.DEFAULT_DT
 """Default simulation step (s) for evaluation and ``snakejax evaluate`` (2e-3, the
 simulator's default); change it here to change evaluation only."""
 
 ENGINES = ("soa", "vmap")
-"""``"soa"``: the batch-last structure-of-arrays rollout (:func:`snakejax.soa.rollout_soa`,
+"""``"soa"``: the batch-last structure-of-arrays rollout (:func:`snakejax.physics.soa.rollout_soa`,
 ~10× faster on a CPU); ``"vmap"``: ``jax.vmap`` of the reference
-:func:`snakejax.objective.rollout`.  Same physics (agreement to 1e-9 in float64,
+:func:`snakejax.task.objective.rollout`.  Same physics (agreement to 1e-9 in float64,
 ``tests/test_soa.py``); in float32 the chaotic horizon makes their scores differ."""
 
 DEFAULT_ENGINE = "soa"
@@ -88,7 +88,7 @@ def evaluate_one(
 ) -> Outcome:
     """Score one candidate on a plane of ``slope`` with ``contact`` (all traceable).
 
-    Builds the :class:`~snakejax.model.System` inside, so ``vmap`` over ``slope``, the
+    Builds the :class:`~snakejax.model.system.System` inside, so ``vmap`` over ``slope``, the
     contact leaves (e.g. friction) and ``dt`` works; keyword arguments are static.
     """
     system = make_system(spec, contact=contact, terrain=Plane(slope), dtype=dtype)
@@ -107,16 +107,16 @@ def compiled_evaluator(
 ):
     """The jitted batched evaluator for one static configuration and engine (cached).
 
-    ``fast_math`` (SoA engine only) compiles with :data:`snakejax.soa.FAST_MATH_OPTIONS`;
+    ``fast_math`` (SoA engine only) compiles with :data:`snakejax.physics.soa.FAST_MATH_OPTIONS`;
     :func:`evaluate` turns it off for chunks that are not a multiple of
-    :data:`snakejax.soa.FAST_MATH_LANES` per device, where lanes could round differently.
+    :data:`snakejax.physics.soa.FAST_MATH_LANES` per device, where lanes could round differently.
 
     Returns:
         ``fn(thetas (C, P), slope, contact, dt) -> Outcome`` with (C,) leaves.
     """
     if engine == "soa":
-        from .soa import jit as soa_jit
-        from .soa import rollout_soa
+        from ..physics.soa import jit as soa_jit
+        from ..physics.soa import rollout_soa
 
         def batch(thetas, slope, contact, dt):
             system = make_system(spec, contact=contact, terrain=Plane(slope), dtype=jnp.dtype(dtype))
@@ -150,7 +150,7 @@ def _check_dtype(dtype):
 
 
 def _fast_math(engine, chunk_size):
-    from .soa import fast_math_safe
+    from ..physics.soa import fast_math_safe
 
     return engine == "soa" and fast_math_safe(chunk_size, len(jax.devices()))
 
@@ -208,7 +208,7 @@ def evaluate(
     """Score a batch of flat controller vectors.
 
     Args:
-        params: (B, n_params) or (n_params,) controllers (see :mod:`snakejax.controller`).
+        params: (B, n_params) or (n_params,) controllers (see :mod:`snakejax.control.controller`).
         spec: worm (default :class:`WormSpec`()).
         slope: plane slope ratio (rise per unit +x); the worm starts lying on it, facing uphill.
         friction: Coulomb coefficient; overrides ``contact.friction`` when given.
@@ -217,14 +217,14 @@ def evaluate(
         layout: parameter layout (default: N = 9 nodes for ``spec.n_muscles`` muscles).
         contact: ground-contact constants (default :class:`ContactParams`()).
         dtype: float dtype of the simulation (default JAX's default float).
-        n_steps: simulated steps (default :func:`~snakejax.objective.horizon_steps`).
+        n_steps: simulated steps (default :func:`~snakejax.task.objective.horizon_steps`).
         chunk_size: candidates per compiled call (default :func:`default_chunk`); results
             never depend on B; with ``engine="vmap"`` they do (in the last bits) on ``chunk_size``.
         validate: check ``params`` against the layout's bounds (raise ``ValueError``).
         engine: ``"soa"`` (default, batch-last) or ``"vmap"`` (the reference); see :data:`ENGINES`.
 
     Returns:
-        :class:`~snakejax.objective.Outcome` with (B,) leaves ((), for a single vector).
+        :class:`~snakejax.task.objective.Outcome` with (B,) leaves ((), for a single vector).
     """
     batch = np.shape(params)[0] if np.ndim(params) == 2 else 1
     spec, config, layout, f, dt, contact, n_steps, chunk_size = _prepare(
@@ -295,8 +295,8 @@ def evaluate_trajectory(
         ``(system, outcome, states)``: the model, the :class:`Outcome` (scalars) and the
         recorded states (stacked, starting with the initial state).
     """
+    from ..model.state import initial_state
     from .objective import rollout_trajectory
-    from .state import initial_state
 
     spec, config, layout, f, dt, contact, n_steps, chunk_size = _prepare(
         spec, config, layout, dtype, dt, slope, friction, contact, n_steps, chunk_size, engine
@@ -310,8 +310,8 @@ def evaluate_trajectory(
     thetas = jnp.asarray(np.repeat(theta[None], chunk_size, axis=0), f)
     slope_a, dt_a = jnp.asarray(slope, f), jnp.asarray(dt, f)
     if engine == "soa":
-        from .soa import from_soa, rollout_soa
-        from .soa import jit as soa_jit
+        from ..physics.soa import from_soa, rollout_soa
+        from ..physics.soa import jit as soa_jit
 
         def batch(ths, slope_a, contact, dt_a):
             system = make_system(spec, contact=contact, terrain=Plane(slope_a), dtype=f)

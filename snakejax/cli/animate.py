@@ -4,11 +4,11 @@ from __future__ import annotations
 
 import pathlib
 
-from .controller_io import resolve_controller
-from .evaluate import DEFAULT_DT
-from .figures import gait_trajectory
-from .objective import ObjectiveConfig
-from .render import _mpl, gait_figure, save_gif
+from ..control.files import resolve_controller
+from ..task.evaluate import DEFAULT_DT
+from ..task.objective import ObjectiveConfig
+from ..viz.figures import gait_trajectory
+from ..viz.render import _mpl, gait_figure, save_gif
 
 
 def add_arguments(p):

@@ -1,6 +1,6 @@
 """Penalty ground contact: per-point normal spring-damper and regularised Coulomb friction.
 
-See :class:`snakejax.model.ContactParams` for the force laws.  Everything is vectorised over
+See :class:`snakejax.model.system.ContactParams` for the force laws.  Everything is vectorised over
 bodies × points; the result is one body-frame wrench per body about its COM.
 """
 
@@ -10,8 +10,8 @@ import jax
 import jax.numpy as jnp
 from jaxtyping import Array, Float
 
+from ..model.system import System
 from .kinematics import Kinematics, point_positions, point_velocities
-from .model import System
 
 _TINY = 1e-30
 

@@ -8,7 +8,7 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Float
 
-from .model import System
+from .system import System
 
 
 class State(eqx.Module):
@@ -22,7 +22,7 @@ class State(eqx.Module):
         q: (nj,) hinge angles (rad).
         qd: (nj,) hinge rates (rad/s).
         anchor: (nb, P, 3) world anchors of the elasto-plastic friction springs (see
-            :class:`snakejax.model.ContactParams`); reset to the point itself off contact.
+            :class:`snakejax.model.system.ContactParams`); reset to the point itself off contact.
         time: () simulated time (s).
     """
 
@@ -81,7 +81,7 @@ def initial_state(
         anchor=jnp.zeros((nb, system.contact_points.shape[0], 3), f),
         time=zero,
     )
-    from .kinematics import forward_kinematics, point_positions
+    from ..physics.kinematics import forward_kinematics, point_positions
 
     kin = forward_kinematics(system, state)
     return eqx.tree_at(lambda s: s.anchor, state, point_positions(system, kin))

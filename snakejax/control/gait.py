@@ -1,4 +1,4 @@
-"""The march / pause gait: a closed-loop :class:`~snakejax.integrate.Policy`.
+"""The march / pause gait: a closed-loop :class:`~snakejax.physics.integrator.Policy`.
 
 The worm alternates a **march** (the tent-basis controller, restarted at phase 0, for
 ``march_time`` seconds) and a **pause** that returns it to the straight pose.  A march plus
@@ -48,9 +48,9 @@ import equinox as eqx
 import jax.numpy as jnp
 from jaxtyping import Array, Bool, Float, Int
 
+from ..model.state import State
+from ..physics.integrator import Policy
 from .controller import TentController
-from .integrate import Policy
-from .state import State
 
 PAUSE_MODES = ("constant", "pd")
 SWITCHING_MODES = ("hard", "smooth")

@@ -12,9 +12,9 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from .kinematics import forward_kinematics
-from .model import System
-from .quantities import center_of_mass
+from ..model.system import System
+from ..physics.kinematics import forward_kinematics
+from ..physics.quantities import center_of_mass
 
 
 def _mpl():

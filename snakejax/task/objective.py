@@ -1,6 +1,6 @@
 """The original's objective: forward speed over three march/pause cycles, zero if the worm fell.
 
-For one controller, :func:`rollout` runs the march/pause gait (:mod:`snakejax.gait`) from the
+For one controller, :func:`rollout` runs the march/pause gait (:mod:`snakejax.control.gait`) from the
 straight worm resting on the terrain until ``n_cycles`` cycles are complete and measures:
 
 * **distance** — advance of the body's centre of mass (all segments, mass-weighted) along
@@ -22,7 +22,7 @@ straight worm resting on the terrain until ``n_cycles`` cycles are complete and 
   parameters.
 
 A rollout that blew up (non-finite state or runaway velocity, see
-:func:`snakejax.integrate.simulate`) during the measured window is **never scored as a
+:func:`snakejax.physics.integrator.simulate`) during the measured window is **never scored as a
 number**: ``blew_up`` is True, ``score`` and ``surrogate`` are 0 (NaN-free, so population
 statistics stay finite) and ``speed``, ``distance``, ``body_lengths_per_s`` are NaN.  A run
 whose horizon ended before ``n_cycles`` cycles has ``completed = False`` and score 0.
@@ -38,13 +38,13 @@ import jax
 import jax.numpy as jnp
 from jaxtyping import Array, ArrayLike, Bool, Float
 
-from .controller import ControllerLayout
-from .gait import GaitCarry, GaitConfig, MarchPause, pause_torque
-from .integrate import Policy, simulate
-from .kinematics import forward_kinematics
-from .model import System
-from .quantities import center_of_mass
-from .state import State, initial_state
+from ..control.controller import ControllerLayout
+from ..control.gait import GaitCarry, GaitConfig, MarchPause, pause_torque
+from ..model.state import State, initial_state
+from ..model.system import System
+from ..physics.integrator import Policy, simulate
+from ..physics.kinematics import forward_kinematics
+from ..physics.quantities import center_of_mass
 
 
 @dataclasses.dataclass(frozen=True)
@@ -224,7 +224,7 @@ def rollout(
 
     Args:
         system: the model (terrain, friction, spec).
-        theta: flat controller parameters, see :mod:`snakejax.controller`.
+        theta: flat controller parameters, see :mod:`snakejax.control.controller`.
         dt: step (s).
         n_steps: simulated steps (static); at least ``horizon_steps(config, dt)``.
         layout: the parameter layout (default: N = 9 for the spec's muscles);
@@ -248,11 +248,11 @@ def rollout_trajectory(
     config: ObjectiveConfig | None = None,
     state: State | None = None,
 ):
-    """:func:`rollout` that also returns the :class:`~snakejax.integrate.Trajectory`, with a
+    """:func:`rollout` that also returns the :class:`~snakejax.physics.integrator.Trajectory`, with a
     state recorded every ``record_every`` steps (``n_steps`` must be a multiple of it).
 
     The step loop is the one :func:`rollout` runs, so under the same batching (see
-    :func:`snakejax.evaluate.evaluate_trajectory`) the recorded motion is the scored one.
+    :func:`snakejax.task.evaluate.evaluate_trajectory`) the recorded motion is the scored one.
     """
     return _rollout(system, theta, dt, n_steps, layout, config, state, None, record_every)
 

@@ -6,7 +6,7 @@ once (multi-start: the library call is ``jax.vmap``-ed over the starts), stops w
 budget in **simulated steps** is spent, and returns a :class:`Result`.  The budget is charged
 by a :class:`CostModel`: an evaluation of the loss costs ``value_steps`` simulated steps (one
 rollout), a value-and-gradient costs ``gradient_factor`` times that (the backward pass at its
-measured cost, :data:`snakejax.gradients.REVERSE_COST`), and a smoothed loss of n samples
+measured cost, :data:`snakejax.task.gradients.REVERSE_COST`), and a smoothed loss of n samples
 costs n of either.
 
 ================================  ===============================================  ==========
@@ -20,7 +20,7 @@ wrapper                           library call                                  
                                   (raw, or smoothed with either estimator)
 :func:`evosax_es`                 ``evosax.algorithms.CMA_ES`` / ``Open_ES``       box (clip)
                                   (optional: ``pip install snakejax[evo]``)
-:func:`annealing`                 :mod:`snakejax.anneal` (the original's restart   box
+:func:`annealing`                 :mod:`snakejax.search.anneal` (the original's restart   box
                                   annealing, Metropolis chains)
 :func:`anneal_then_polish`        annealing, then any gradient wrapper from the    box
                                   best point found
@@ -34,7 +34,7 @@ one bound with its optimum at the other moves slowly (sigmoid' ≈ 0.006 at x = 
 native box constraints; note that **jaxopt is no longer maintained** (its authors point to
 optax and optimistix), but L-BFGS-B has no counterpart in those yet, so it is used as is.
 
-Smoothed objectives (:mod:`snakejax.smoothing`): :func:`smoothed_problem` turns a problem
+Smoothed objectives (:mod:`snakejax.search.smoothing`): :func:`smoothed_problem` turns a problem
 into the sample-average approximation of F_σ with fixed noise (deterministic, so line
 searches stay consistent; it costs n samples per call), for the deterministic optimizers;
 :func:`optax_adam` can instead draw fresh noise every step and use the first- or the
@@ -58,7 +58,8 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, ArrayLike, Float, Int, PRNGKeyArray
 
-from . import anneal, gradients, smoothing
+from ..task import gradients
+from . import anneal, smoothing
 
 OPTIMISTIX_SOLVERS = ("bfgs", "ncg", "gd")
 EVOSAX_STRATEGIES = ("cma_es", "open_es")
@@ -114,7 +115,7 @@ class Problem(eqx.Module):
         cost: the :class:`CostModel`.
         samples: rollouts behind one call of ``loss`` (n for a smoothed loss, else 1).
         mode: how the gradient wrappers differentiate ``loss``: ``"reverse"`` or
-            ``"forward"`` (:func:`snakejax.gradients.value_and_grad`).
+            ``"forward"`` (:func:`snakejax.task.gradients.value_and_grad`).
     """
 
     loss: Callable = eqx.field(static=True)
@@ -363,7 +364,7 @@ def jaxopt_lbfgsb(
             counts (measured: 1.5–6×).  ``False`` steps the starts one after another, so
             what is computed is what the algorithm asks for.
         spent: optional ``() -> (S,)`` simulated steps each start has been charged so far
-            (e.g. from a :class:`snakejax.ledger.Ledger`); default jaxopt's own counters
+            (e.g. from a :class:`snakejax.search.ledger.Ledger`); default jaxopt's own counters
             (``max(num_fun_eval, num_grad_eval)`` value-and-gradients, which count an
             evaluation the compiler shares between value and gradient twice).
     """
@@ -617,14 +618,14 @@ def annealing(
     args: Any = None,
     config: anneal.AnnealConfig | None = None,
 ) -> Result:
-    """The original's restart annealing or Metropolis chains (:mod:`snakejax.anneal`).
+    """The original's restart annealing or Metropolis chains (:mod:`snakejax.search.anneal`).
 
     Args:
         keys: (S,) PRNG keys, one run each (annealing draws its own uniform starts).
         budget: simulated steps per run; iterations = budget / (population × evaluation).
-        strategy: ``"restart"`` (:class:`~snakejax.anneal.RestartAnnealing`) or
-            ``"metropolis"`` (:class:`~snakejax.anneal.MetropolisAnnealing`).
-        config: :class:`~snakejax.anneal.AnnealConfig` (population, cooling, step scale).
+        strategy: ``"restart"`` (:class:`~snakejax.search.anneal.RestartAnnealing`) or
+            ``"metropolis"`` (:class:`~snakejax.search.anneal.MetropolisAnnealing`).
+        config: :class:`~snakejax.search.anneal.AnnealConfig` (population, cooling, step scale).
     """
     strategies = {"restart": anneal.RestartAnnealing, "metropolis": anneal.MetropolisAnnealing}
     if strategy not in strategies:
@@ -704,14 +705,14 @@ def worm_problem(
     checkpoint_every="auto",
     gradient_factor: float | None = None,
 ) -> Problem:
-    """The worm as a :class:`Problem`: loss = −``target`` of :func:`snakejax.objective.rollout`
+    """The worm as a :class:`Problem`: loss = −``target`` of :func:`snakejax.task.objective.rollout`
     over the controller box (``args`` unused).
 
     Pure JAX: every wrapper compiles the rollout into its own program (tens of seconds
     each on a CPU); ``experiments/gradient_vs_annealing.py`` uses a host-side evaluator
-    compiled once instead (:mod:`snakejax.ledger`).
+    compiled once instead (:mod:`snakejax.search.ledger`).
     """
-    from .controller import ControllerLayout
+    from ..control.controller import ControllerLayout
 
     layout = ControllerLayout(n_muscles=system.spec.n_muscles) if layout is None else layout
     mode = gradients.DEFAULT_MODE if mode is None else mode

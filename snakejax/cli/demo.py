@@ -12,12 +12,12 @@ import pathlib
 import jax
 import jax.numpy as jnp
 
-from .integrate import DEFAULT_DT, simulate
-from .model import make_system
-from .quantities import center_of_mass
-from .render import gait_figure, save_gif
-from .state import initial_state
-from .terrain import Plane
+from ..model.state import initial_state
+from ..model.system import make_system
+from ..model.terrain import Plane
+from ..physics.integrator import DEFAULT_DT, simulate
+from ..physics.quantities import center_of_mass
+from ..viz.render import gait_figure, save_gif
 
 
 def travelling_wave(system, amplitude: float = 25.0, period: float = 0.7, phase: float = 1.2):
