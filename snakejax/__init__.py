@@ -1,50 +1,39 @@
 """snakejax: a differentiable, batched JAX simulator of a hinged worm that learns to crawl.
 
-Read top-down:
+One engine, batch last (every array ``(..., *batch)``; a single worm is batch shape ``()``),
+elementwise per candidate.  Read top-down, one stage a module:
 
-* :mod:`snakejax.model.spec` — :class:`WormSpec`, the static worm (counts, geometry, muscles).
-* :mod:`snakejax.model.terrain` — :class:`Plane` (slope ratio s) behind a height/normal interface.
-* :mod:`snakejax.model.system` — :class:`System`, the traced model, and :class:`ContactParams`.
-* :mod:`snakejax.model.state` — :class:`State` (floating base + hinges) and :func:`initial_state`.
-* :mod:`snakejax.physics.spatial` — rotations and spatial-vector algebra.
-* :mod:`snakejax.physics.kinematics` — forward kinematics.
-* :mod:`snakejax.physics.contact` — penalty ground contact and friction.
-* :mod:`snakejax.physics.dynamics` — articulated-body forward dynamics.
-* :mod:`snakejax.physics.integrator` — :func:`step`, :func:`simulate` and torque programs.
-* :mod:`snakejax.physics.quantities` — centre of mass, energy, momentum.
-* :mod:`snakejax.control.controller` — the tent-basis muscle controller, its flat parameter layout
-  and the ``lee2009`` preset.
-* :mod:`snakejax.control.gait` — the march/pause gait policy and its pause controllers.
-* :mod:`snakejax.task.objective` — the original's objective (forward speed, zero if fallen) and
-  its smooth surrogate.
-* :mod:`snakejax.physics.soa` — the same step, rollout and objective written batch-last
-  (structure of arrays, candidates on the last axis): the fast engine behind ``evaluate``.
-* :mod:`snakejax.task.sharding` — the candidate axis sharded over devices (``jax.sharding``).
-* :mod:`snakejax.task.evaluate` — batched, cached evaluation of many controllers.
-* :mod:`snakejax.control.files` — controller JSON files.
-* :mod:`snakejax.cli.evaluate` — the ``snakejax evaluate`` command.
-* :mod:`snakejax.task.gradients` — value-and-gradient of the objective wrt the controller
-  parameters: reverse mode with checkpointing, forward mode over the parameter directions,
-  and their measured costs.
-* :mod:`snakejax.search.smoothing` — the Gaussian-smoothed objective and its first-order
-  (per-sample gradient) and zeroth-order (antithetic Gaussian) gradient estimators.
-* :mod:`snakejax.search.optimize` — optimistix / jaxopt / optax / evosax / annealing wrappers on a
-  common budget in simulated steps, multi-start with ``vmap``, one :class:`Result` record.
-* :mod:`snakejax.search.ledger` — a compiled-once, host-evaluated objective that records and
-  charges every evaluation (the comparison's bookkeeping).
-* :mod:`snakejax.task.chaos` — tangent growth, finite-time Lyapunov exponents, 1-D slices.
+* :mod:`snakejax.model` — the static :class:`WormSpec`, the traced :class:`System`
+  (:func:`make_system`, :class:`ContactParams`), :class:`Terrain` / :class:`Plane`, the
+  batch-last :class:`State`, and the MJCF export for MuJoCo.
+* :mod:`snakejax.physics` — the engine: trace-time ``algebra`` (folding scalar ops, barriers,
+  the fast-math compile) → ``params`` (the model read at trace time) → ``kinematics`` →
+  ``contact`` → ``dynamics`` (articulated-body algorithm) → ``integrator`` (semi-implicit
+  Euler, RK4) → ``simulate`` (the one step loop: clock, blow-up freeze, recording,
+  checkpointing); ``quantities`` (centre of mass, energy, momentum).
+* :mod:`snakejax.control` — the tent-basis muscle controller and its flat layout and
+  presets, the march/pause gait, controller files.
+* :mod:`snakejax.task` — the original's objective (monitor, outcome, score), batched
+  evaluation in fixed chunks, sharding over devices, gradients, chaos diagnostics.
+* :mod:`snakejax.search` — problems, budgets and results, restart / Metropolis annealing
+  (ask/tell), the library optimizers (optimistix, jaxopt, optax, evosax), smoothing, the
+  evaluation ledger.
+* :mod:`snakejax.viz` — side views, GIFs and figures of scored rollouts.
+* :mod:`snakejax.train` — the main job (``snakejax train``); :mod:`snakejax.cli` — the commands.
 """
 
+from .control import files as controller_files
 from .control.controller import ControllerLayout, TentController, lee2009, tent_basis
 from .control.files import SavedController, load_controller, resolve_controller, save_controller
 from .control.gait import GaitConfig, MarchPause
 from .model.spec import WormSpec
-from .model.state import State, check_state, initial_state
+from .model.state import State, broadcast_state, check_state
 from .model.system import ContactParams, System, make_system
 from .model.terrain import Plane, Terrain
-from .physics import soa
-from .physics.integrator import DEFAULT_DT, Policy, TimeFunction, TorqueArray, Trajectory, simulate, step
+from .physics import algebra
+from .physics.kinematics import Kinematics, forward_kinematics, initial_state
 from .physics.quantities import center_of_mass, kinetic_energy, momentum, potential_energy, total_energy
+from .physics.simulate import DEFAULT_DT, Policy, TimeFunction, TorqueArray, Trajectory, simulate, step
 from .search import anneal, optimize, smoothing
 from .search.ledger import Ledger
 from .search.optimize import CostModel, Problem, Result
@@ -61,6 +50,7 @@ __all__ = [
     "ControllerLayout",
     "CostModel",
     "GaitConfig",
+    "Kinematics",
     "Ledger",
     "MarchPause",
     "ObjectiveConfig",
@@ -78,10 +68,15 @@ __all__ = [
     "TorqueArray",
     "Trajectory",
     "WormSpec",
+    "algebra",
+    "anneal",
+    "broadcast_state",
     "center_of_mass",
     "chaos",
     "check_state",
+    "controller_files",
     "evaluate",
+    "forward_kinematics",
     "gradients",
     "horizon_steps",
     "initial_state",
@@ -96,10 +91,9 @@ __all__ = [
     "rollout",
     "rollout_value_and_grad",
     "save_controller",
-    "simulate",
     "sharding",
+    "simulate",
     "smoothing",
-    "soa",
     "step",
     "tent_basis",
     "total_energy",

@@ -12,21 +12,24 @@ import pathlib
 import jax
 import jax.numpy as jnp
 
-from ..model.state import initial_state
+from ..model.state import frames
 from ..model.system import make_system
 from ..model.terrain import Plane
-from ..physics.integrator import DEFAULT_DT, simulate
+from ..physics.kinematics import initial_state
 from ..physics.quantities import center_of_mass
+from ..physics.simulate import DEFAULT_DT, simulate
 from ..viz.render import gait_figure, save_gif
 
 
 def travelling_wave(system, amplitude: float = 25.0, period: float = 0.7, phase: float = 1.2):
-    """Open-loop joint torques ``t ↦ (nj,)`` of a backward-travelling muscle wave."""
+    """Open-loop joint torques ``t (*batch) ↦ (nj, *batch)`` of a backward-travelling muscle wave."""
     nm = system.muscle_map.shape[1]
     lag = jnp.arange(nm, dtype=system.dtype) * phase
 
     def program(t):
-        return system.muscle_map @ (amplitude * jnp.sin(2 * jnp.pi * t / period - lag))
+        t = jnp.asarray(t)
+        muscle = amplitude * jnp.sin(2 * jnp.pi * t[None] / period - lag.reshape((nm,) + (1,) * t.ndim))
+        return jnp.tensordot(system.muscle_map, muscle, axes=1)
 
     return program
 
@@ -52,9 +55,9 @@ def run(args) -> int:
     stride = max(1, int(round(0.04 / args.dt)))
     n = max(stride, int(round(args.seconds / args.dt)) // stride * stride)
     program = travelling_wave(system, args.amplitude, args.period)
-    traj = jax.jit(lambda s: simulate(system, s, program, args.dt, n, stride))(s0)
+    traj = jax.jit(lambda s: simulate(system, s, program, args.dt, n, stride=stride))(s0)
     traj.raise_if_blew_up()
-    states = jax.tree_util.tree_map(lambda a, b: jnp.concatenate([a[None], b]), s0, traj.states)
+    states = frames(traj.states, first=s0)
     fig = gait_figure(system, states, out / "side_view.png", title="snakejax demo: travelling-wave torques")
     import matplotlib.pyplot as plt
 

@@ -40,6 +40,8 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, ArrayLike, Float, PRNGKeyArray
 
+from ..physics.algebra import lead_reduce, mul, total
+
 AMPLITUDE = 80.0
 """Torque amplitude A (torque units): a weight of 1 (0) gives +A/2 (−A/2) at its node."""
 
@@ -56,47 +58,61 @@ DEFAULT_N_NODES = 9
 """Tent functions per muscle in the original."""
 
 
-def tent_basis(phase: Float[ArrayLike, ""], n_nodes: int) -> Float[Array, " N"]:
-    """Periodic tent functions at ``phase`` (in cycles; any real, period 1).
+def tent_basis(phase: Float[ArrayLike, "*s"], n_nodes: int) -> Float[Array, " N *s"]:
+    """Periodic tent functions at ``phase`` (in cycles; any real, period 1), node axis first.
 
     Node j sits at phase j/N; ``B_j(s) = max(0, 1 − N·|d_j|)`` with ``d_j`` the signed
     periodic distance from s to j/N in [−½, ½).  At most two tents are non-zero and they
-    sum to one (partition of unity), so ``values @ tent_basis(s)`` interpolates ``values``
-    linearly and periodically.
-
-    For N = 1 the single tent overlaps itself and the periodic sum is the constant 1.
+    sum to one (partition of unity), so ``Σ_j values_j B_j(s)`` interpolates ``values``
+    linearly and periodically.  For N = 1 the single tent overlaps itself and the periodic
+    sum is the constant 1.
 
     Returns:
-        (N,) basis values in [0, 1].
+        (N, *phase.shape) basis values in [0, 1].
     """
     if not isinstance(n_nodes, (int, np.integer)) or n_nodes < 1:
         raise ValueError(f"tent_basis: n_nodes must be a positive integer, got {n_nodes!r}")
     phase = jnp.asarray(phase)
+    if not jnp.issubdtype(phase.dtype, jnp.floating):
+        phase = phase.astype(jnp.result_type(float))
     if n_nodes == 1:
-        return jnp.ones((1,), jnp.result_type(phase, float))
-    nodes = jnp.arange(n_nodes, dtype=phase.dtype) / n_nodes
-    d = jnp.mod(phase - nodes + 0.5, 1.0) - 0.5
+        return jnp.ones((1,) + phase.shape, phase.dtype)
+    dt = np.dtype(phase.dtype)
+    nodes = (np.arange(n_nodes, dtype=dt) / np.asarray(n_nodes, dt)).reshape((n_nodes,) + (1,) * phase.ndim)
+    d = jnp.mod(phase[None] - nodes + 0.5, 1.0) - 0.5
     return jnp.maximum(0.0, 1.0 - n_nodes * jnp.abs(d))
 
 
 class TentController(eqx.Module):
-    """Structured controller: weights (n_muscles, N) in [0, 1] and period T (s).
+    """Structured controllers, batch last: weights (n_muscles, N, *batch) in [0, 1] and
+    periods (*batch) in s.  A single controller is batch shape ``()``.
 
-    Build from a flat vector with :meth:`ControllerLayout.unflatten`.
+    Build from flat vectors with :meth:`ControllerLayout.unflatten`.
     """
 
-    weights: Float[Array, "nm N"]
-    period: Float[Array, ""]
+    weights: Float[Array, " nm N *batch"]
+    period: Float[Array, " *batch"]
     amplitude: float = eqx.field(static=True, default=AMPLITUDE)
 
-    def muscle_torques(self, t: Float[ArrayLike, ""]) -> Float[Array, " nm"]:
-        """τ_k(t) = A Σ_j (w_kj − ½) B_j(t/T), shape (n_muscles,), torque units."""
-        basis = tent_basis(jnp.asarray(t, self.weights.dtype) / self.period, self.weights.shape[-1])
-        return self.amplitude * ((self.weights - 0.5) @ basis)
+    def muscle_torques(self, t: Float[ArrayLike, " *batch"]) -> Float[Array, " nm *batch"]:
+        """τ_k(t) = A Σ_j (w_kj − ½) B_j(t/T), shape (n_muscles, *batch), torque units."""
+        t = jnp.asarray(t, self.weights.dtype)
+        basis = tent_basis(t / self.period, self.weights.shape[1])  # (N, *batch)
+        return self.amplitude * lead_reduce(jnp.add, (self.weights - 0.5) * basis[None], (1,))
 
-    def joint_torques(self, muscle_map: Float[Array, "nj nm"], t: Float[ArrayLike, ""]) -> Float[Array, " nj"]:
-        """Joint torques ``muscle_map @ τ(t)``, shape (n_joints,)."""
-        return muscle_map @ self.muscle_torques(t)
+    def joint_torques(self, muscle_map, t: Float[ArrayLike, " *batch"]) -> Float[Array, " nj *batch"]:
+        """Joint torques ``muscle_map @ τ(t)``, shape (n_joints, *batch).  ``muscle_map``
+        (nj, nm) is an array or nested floats (folded: zero gains cost nothing)."""
+        muscle = self.muscle_torques(t)
+        mm = muscle_map if isinstance(muscle_map, list) else _fold(muscle_map)
+        rows = [total(mul(mm[j][k], muscle[k]) for k in range(muscle.shape[0])) for j in range(len(mm))]
+        return jnp.stack([jnp.broadcast_to(jnp.asarray(r, muscle.dtype), muscle.shape[1:]) for r in rows])
+
+
+def _fold(x):
+    if isinstance(x, jax.core.Tracer):
+        return x
+    return np.asarray(x, dtype=float).tolist()
 
 
 @dataclasses.dataclass(frozen=True)
@@ -181,21 +197,27 @@ class ControllerLayout:
         return arr
 
     # -- structured <-> flat (traceable) ---------------------------------------------------
-    def unflatten(self, theta: Float[ArrayLike, " P"]) -> TentController:
-        """Flat (n_params,) → :class:`TentController` (no checks; traceable)."""
+    def unflatten(self, theta: Float[ArrayLike, " *batch P"]) -> TentController:
+        """Flat vectors (*batch, n_params) → a batch-last :class:`TentController` (no checks;
+        traceable): weights (nm, N, *batch), period (*batch)."""
         theta = jnp.asarray(theta)
-        if theta.shape != (self.n_params,):
-            raise ValueError(f"unflatten expects shape ({self.n_params},), got {theta.shape}")
-        w = theta[: self.n_weights].reshape(self.n_muscles, self.n_nodes)
-        return TentController(weights=w, period=theta[self.n_weights], amplitude=self.amplitude)
+        if theta.ndim < 1 or theta.shape[-1] != self.n_params:
+            raise ValueError(f"unflatten expects shape (*batch, {self.n_params}), got {theta.shape}")
+        batch = theta.shape[:-1]
+        w = theta[..., : self.n_weights].reshape(batch + (self.n_muscles, self.n_nodes))
+        w = jnp.moveaxis(w, (-2, -1), (0, 1))
+        return TentController(weights=w, period=theta[..., self.n_weights], amplitude=self.amplitude)
 
-    def flatten(self, controller: TentController) -> Float[Array, " P"]:
-        """:class:`TentController` → flat (n_params,)."""
-        if controller.weights.shape != (self.n_muscles, self.n_nodes):
+    def flatten(self, controller: TentController) -> Float[Array, " *batch P"]:
+        """:class:`TentController` → flat (*batch, n_params)."""
+        w = controller.weights
+        if w.shape[:2] != (self.n_muscles, self.n_nodes):
             raise ValueError(
-                f"controller weights must have shape ({self.n_muscles}, {self.n_nodes}), got {controller.weights.shape}"
+                f"controller weights must have shape ({self.n_muscles}, {self.n_nodes}, *batch), got {w.shape}"
             )
-        return jnp.concatenate([controller.weights.reshape(-1), jnp.reshape(controller.period, (1,))])
+        batch = w.shape[2:]
+        flat = jnp.moveaxis(w, (0, 1), (-2, -1)).reshape(batch + (self.n_weights,))
+        return jnp.concatenate([flat, jnp.asarray(controller.period)[..., None]], axis=-1)
 
     # -- unconstrained reparametrisation (traceable) ----------------------------------------
     def from_unconstrained(self, z: Float[ArrayLike, "... P"]) -> Float[Array, "... P"]:

@@ -49,7 +49,8 @@ import jax.numpy as jnp
 from jaxtyping import Array, Bool, Float, Int
 
 from ..model.state import State
-from ..physics.integrator import Policy
+from ..physics.algebra import lead_reduce
+from ..physics.simulate import Policy
 from .controller import TentController
 
 PAUSE_MODES = ("constant", "pd")
@@ -110,12 +111,14 @@ class GaitConfig:
         return self.march_time + self.max_pause
 
 
-def settled(q: Float[Array, " nj"], qd: Float[Array, " nj"], straight_tol, still_tol) -> Bool[Array, ""]:
-    """True when every joint is straight (``|q| < straight_tol``) and still (``|q̇| < still_tol``)."""
-    return (jnp.max(jnp.abs(q)) < straight_tol) & (jnp.max(jnp.abs(qd)) < still_tol)
+def settled(q: Float[Array, " nj *batch"], qd: Float[Array, " nj *batch"], straight_tol, still_tol) -> Bool[Array, " *batch"]:
+    """True where every joint is straight (``|q| < straight_tol``) and still (``|q̇| < still_tol``)."""
+    return (lead_reduce(jnp.maximum, jnp.abs(q), (0,)) < straight_tol) & (
+        lead_reduce(jnp.maximum, jnp.abs(qd), (0,)) < still_tol
+    )
 
 
-def constant_pause_torque(q: Float[Array, " nj"], torque, tol, smooth: bool = False) -> Float[Array, " nj"]:
+def constant_pause_torque(q: Float[Array, " nj *batch"], torque, tol, smooth: bool = False) -> Float[Array, " nj *batch"]:
     """The original's pause: ``−torque·sign(q)`` where ``|q| > tol`` (else 0), per joint.
 
     With ``smooth=True``: ``−torque·tanh(q/tol)``, the same limit without the jumps.
@@ -125,13 +128,13 @@ def constant_pause_torque(q: Float[Array, " nj"], torque, tol, smooth: bool = Fa
     return jnp.where(jnp.abs(q) > tol, -torque * jnp.sign(q), 0.0)
 
 
-def pd_pause_torque(q: Float[Array, " nj"], qd: Float[Array, " nj"], torque, kp, kd) -> Float[Array, " nj"]:
+def pd_pause_torque(q: Float[Array, " nj *batch"], qd: Float[Array, " nj *batch"], torque, kp, kd) -> Float[Array, " nj *batch"]:
     """Saturated PD toward q = 0: ``−torque·tanh((kp·q + kd·q̇)/torque)``, |τ| ≤ torque."""
     return -torque * jnp.tanh((kp * q + kd * qd) / torque)
 
 
-def pause_torque(config: GaitConfig, q: Float[Array, " nj"], qd: Float[Array, " nj"]) -> Float[Array, " nj"]:
-    """The configured pause controller's joint torques (nj,)."""
+def pause_torque(config: GaitConfig, q: Float[Array, " nj *batch"], qd: Float[Array, " nj *batch"]) -> Float[Array, " nj *batch"]:
+    """The configured pause controller's joint torques (nj, *batch)."""
     if config.pause == "pd":
         return pd_pause_torque(q, qd, config.pause_torque, config.kp, config.kd)
     return constant_pause_torque(q, config.pause_torque, config.straight_tol, smooth=config.switching == "smooth")
@@ -144,17 +147,17 @@ def _smoothstep(x):
 
 
 class GaitCarry(eqx.Module):
-    """Phase clock of the march/pause gait.
+    """Phase clock of the march/pause gait, per candidate.
 
     Attributes:
-        marching: () bool, True during a march.
-        phase_start: () time (s) at which the current march or pause began.
-        cycles: () int32, completed cycles (march + pause).
+        marching: (*batch) bool, True during a march.
+        phase_start: (*batch) time (s) at which the current march or pause began.
+        cycles: (*batch) int32, completed cycles (march + pause).
     """
 
-    marching: Bool[Array, ""]
-    phase_start: Float[Array, ""]
-    cycles: Int[Array, ""]
+    marching: Bool[Array, " *batch"]
+    phase_start: Float[Array, " *batch"]
+    cycles: Int[Array, " *batch"]
 
 
 class MarchPause(Policy):
@@ -164,7 +167,7 @@ class MarchPause(Policy):
     phase 0 each march, from the straight pose).  See the module doc for pause and switching.
 
     Attributes:
-        controller: the tent-basis controller.
+        controller: the tent-basis controllers (batch last, matching the state's batch).
         muscle_map: (nj, nm) muscle → joint map (``System.muscle_map``).
         config: static :class:`GaitConfig`.
     """
@@ -174,43 +177,31 @@ class MarchPause(Policy):
     config: GaitConfig = eqx.field(static=True)
 
     def init(self, state: State) -> GaitCarry:
-        return GaitCarry(
-            marching=jnp.array(True),
-            phase_start=jnp.asarray(state.time),
-            cycles=jnp.zeros((), jnp.int32),
-        )
+        b = state.batch_shape
+        return GaitCarry(marching=jnp.ones(b, bool), phase_start=jnp.asarray(state.time), cycles=jnp.zeros(b, jnp.int32))
 
-    def __call__(self, t, state: State, carry: GaitCarry):
-        if self.config.switching == "smooth":
-            return self._smooth(t, state, carry)
-        return self._hard(t, state, carry)
-
-    def _hard(self, t, state, carry):
+    def __call__(self, t, state: State, kin, carry: GaitCarry):
         cfg = self.config
+        if cfg.switching == "smooth":
+            cycle = cfg.march_time + cfg.max_pause
+            rel = t - carry.phase_start  # the clock started at the first march
+            cyc = jnp.floor(rel / cycle)
+            local = rel - cyc * cycle
+            if cfg.blend_time > 0:
+                gate = _smoothstep(local / cfg.blend_time) - _smoothstep((local - cfg.march_time) / cfg.blend_time)
+            else:
+                gate = (local < cfg.march_time).astype(local.dtype)
+            march_tau = self.controller.joint_torques(self.muscle_map, local)
+            tau = gate * march_tau + (1.0 - gate) * pause_torque(cfg, state.q, state.qd)
+            new = GaitCarry(marching=local < cfg.march_time, phase_start=carry.phase_start, cycles=cyc.astype(jnp.int32))
+            return tau, new
         elapsed = t - carry.phase_start
         march_over = carry.marching & (elapsed >= cfg.march_time)
-        pause_over = ~carry.marching & (
-            (elapsed >= cfg.max_pause) | settled(state.q, state.qd, cfg.straight_tol, cfg.still_tol)
-        )
+        pause_over = ~carry.marching & ((elapsed >= cfg.max_pause) | settled(state.q, state.qd, cfg.straight_tol, cfg.still_tol))
         switch = march_over | pause_over
         marching = carry.marching ^ switch
         start = jnp.where(switch, t, carry.phase_start)
         march_tau = self.controller.joint_torques(self.muscle_map, t - start)
         tau = jnp.where(marching, march_tau, pause_torque(cfg, state.q, state.qd))
         new = GaitCarry(marching=marching, phase_start=start, cycles=carry.cycles + pause_over.astype(jnp.int32))
-        return tau, new
-
-    def _smooth(self, t, state, carry):
-        cfg = self.config
-        cycle = cfg.march_time + cfg.max_pause
-        rel = t - carry.phase_start  # the clock started at the first march
-        cycles = jnp.floor(rel / cycle)
-        local = rel - cycles * cycle
-        if cfg.blend_time > 0:
-            gate = _smoothstep(local / cfg.blend_time) - _smoothstep((local - cfg.march_time) / cfg.blend_time)
-        else:
-            gate = (local < cfg.march_time).astype(local.dtype)
-        march_tau = self.controller.joint_torques(self.muscle_map, local)
-        tau = gate * march_tau + (1.0 - gate) * pause_torque(cfg, state.q, state.qd)
-        new = GaitCarry(marching=local < cfg.march_time, phase_start=carry.phase_start, cycles=cycles.astype(jnp.int32))
         return tau, new

@@ -1,1 +1,2 @@
-"""snakejax.model."""
+"""The model: the static :class:`~.spec.WormSpec`, the traced :class:`~.system.System`, the
+terrain, the batch-last :class:`~.state.State`, and the MJCF export."""

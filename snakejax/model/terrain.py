@@ -1,37 +1,41 @@
-"""Terrain: the ground the worm walks on, behind a height/normal interface.
+"""Terrain: the ground the worm walks on, behind an elementwise height/normal interface.
 
-A terrain answers two questions at a horizontal point (x, y): the ground height ``h(x, y)``
-and the outward unit normal ``n(x, y)``.  Contact uses the first-order signed distance
-``φ(p) = (p_z − h(x, y)) · n_z``, exact for a plane, so a bumpy height field only needs to
-implement :meth:`height` and :meth:`normal` (a subclass of :class:`Terrain`).
+A terrain answers two questions at horizontal points (x, y), arrays of any one shape (every
+contact point of every candidate at once): the ground height ``h(x, y)`` and the outward unit
+normal ``n(x, y)``, returned component first as a tuple ``(n_x, n_y, n_z)`` of arrays of
+that shape (or broadcastable to it).  Contact uses the first-order signed distance
+``φ(p) = (p_z − h(x, y)) · n_z``, exact for a plane, so a height field only needs to implement
+:meth:`Terrain.height` and :meth:`Terrain.normal` with elementwise JAX operations.
 """
 
 from __future__ import annotations
 
+import abc
+
 import equinox as eqx
 import jax.numpy as jnp
-from jaxtyping import Array, Float
+from jaxtyping import Array, ArrayLike, Float
 
 
 class Terrain(eqx.Module):
-    """Interface: ground height and normal at a horizontal point."""
+    """Interface: ground height and unit normal at horizontal points (elementwise)."""
 
-    def height(self, x: Float[Array, ""], y: Float[Array, ""]) -> Float[Array, ""]:
-        raise NotImplementedError
+    @abc.abstractmethod
+    def height(self, x: Float[ArrayLike, "*s"], y: Float[ArrayLike, "*s"]) -> Float[Array, "*s"]:
+        """Ground height (length units) below each point."""
 
-    def normal(self, x: Float[Array, ""], y: Float[Array, ""]) -> Float[Array, "3"]:
-        raise NotImplementedError
+    @abc.abstractmethod
+    def normal(self, x: Float[ArrayLike, "*s"], y: Float[ArrayLike, "*s"]) -> tuple[Array, Array, Array]:
+        """Outward unit normal ``(n_x, n_y, n_z)``, each broadcastable to the shape of ``x``."""
 
-    def signed_distance(self, p: Float[Array, "3"]) -> Float[Array, ""]:
-        """Distance of point ``p`` above the ground along the normal (negative inside)."""
-        n = self.normal(p[0], p[1])
-        return (p[2] - self.height(p[0], p[1])) * n[2]
-
-    def uphill(self, x: Float[Array, ""], y: Float[Array, ""]) -> Float[Array, "3"]:
-        """Unit tangent of the ground in the x-z plane, pointing towards +x (the travel direction)."""
+    def uphill(self, x, y) -> tuple[Array, Array, Array]:
+        """Unit tangent of the ground in the x-z plane pointing towards +x (the travel
+        direction): ``(n_z, 0, −n_x) / |·|``, component first."""
         n = self.normal(x, y)
-        t = jnp.stack([n[2], jnp.zeros_like(n[0]), -n[0]])
-        return t / jnp.sqrt(t @ t)
+        shape = jnp.shape(x)
+        tx, tz = jnp.broadcast_to(n[2], shape), jnp.broadcast_to(-n[0], shape)
+        inv = 1.0 / jnp.sqrt(tx * tx + tz * tz)
+        return tx * inv, jnp.zeros_like(tx), tz * inv
 
 
 class Plane(Terrain):
@@ -44,12 +48,15 @@ class Plane(Terrain):
     slope: Float[Array, ""]
 
     def __init__(self, slope=0.0):
-        self.slope = jnp.asarray(slope, dtype=jnp.result_type(float))
+        slope = jnp.asarray(slope, dtype=jnp.result_type(float))
+        if slope.shape != ():
+            raise ValueError(f"Plane.slope must be a scalar, got shape {slope.shape}")
+        self.slope = slope
 
     def height(self, x, y):
-        return self.slope * x
+        return self.slope * jnp.asarray(x)
 
     def normal(self, x, y):
         s = self.slope
         inv = 1.0 / jnp.sqrt(1.0 + s * s)
-        return jnp.stack([-s * inv, jnp.zeros_like(s), inv])
+        return -s * inv, jnp.zeros_like(s), inv

@@ -1,67 +1,80 @@
-"""Penalty ground contact: per-point normal spring-damper and regularised Coulomb friction.
+"""Penalty ground contact and gravity: one body-frame wrench per segment.
 
-See :class:`snakejax.model.system.ContactParams` for the force laws.  Everything is vectorised over
-bodies × points; the result is one body-frame wrench per body about its COM.
+Per contact point (laws of :class:`snakejax.model.system.ContactParams`): penetration depth
+``d = (h(x, y) − p_z) n_z`` and normal velocity ``v_n = v·n``; normal force
+``f_n = max(0, k d − c v_n)`` while ``d > 0`` (never pulls); friction either
+
+* ``"anchor"``: an elasto-plastic tangential spring to a ground anchor,
+  ``f_t = −k_t δ_t − c_t v_t`` clipped to the cone ``|f_t| ≤ μ f_n``; while clipped the anchor
+  slides so the spring stays on the cone (``a ← p + f_t / k_t``), and off contact the anchor
+  is reset to the point; or
+* ``"velocity"``: ``f_t = −μ f_n v_t / sqrt(|v_t|² + ε²)``.
+
+The wrench on body i about its COM, in its own frame, is ``[Rᵀ Σ d × F; Rᵀ (Σ F + m g)]``
+with ``d`` the point's offset from the COM and ``F = f_n n + f_t`` (world).
 """
 
 from __future__ import annotations
 
 import jax
 import jax.numpy as jnp
-from jaxtyping import Array, Float
 
-from ..model.system import System
-from .kinematics import Kinematics, point_positions, point_velocities
-
-_TINY = 1e-30
+from . import algebra as al
+from .kinematics import Kinematics, contact_offsets, point_velocities
+from .params import Params
 
 
-def contact_forces(
-    system: System, kin: Kinematics, anchor: Float[Array, "nb P 3"]
-) -> tuple[Float[Array, "nb 6"], Float[Array, "nb P 3"], Float[Array, "nb P"]]:
-    """Ground reaction on every body.
+def contact_wrenches(prm: Params, kin: Kinematics, anchor):
+    """Contact plus gravity on every body.
 
     Args:
-        system: the model (terrain and contact constants are read from it).
-        kin: forward kinematics of the current state.
-        anchor: friction anchors from the previous step (``"anchor"`` model only).
+        prm: the model read at trace time.  kin: kinematics of the current state.
+        anchor: (3, nb, P, *batch) friction anchors from the previous step.
 
     Returns:
-        ``(wrench, new_anchor, depth)``: body-frame wrenches ``[n; f]`` about each COM, shape
-        (nb, 6); the updated anchors (nb, P, 3); penetration depth per point (nb, P), ≥ 0.
+        ``(f_ext, new_anchor, depth)``: six ``(nb, *batch)`` arrays ``[n; f]`` (body frame,
+        about each COM); the updated anchors (3, nb, P, *batch); each candidate's deepest
+        penetration ``(*batch)`` (≥ 0, length units).
     """
-    cp = system.contact
-    terrain = system.terrain
-    pw = point_positions(system, kin)
-    vw = point_velocities(system, kin)
-    flat_p = pw.reshape(-1, 3)
-    h = jax.vmap(terrain.height)(flat_p[:, 0], flat_p[:, 1]).reshape(pw.shape[:2])
-    n = jax.vmap(terrain.normal)(flat_p[:, 0], flat_p[:, 1]).reshape(pw.shape)
-    depth = (h - pw[..., 2]) * n[..., 2]
+    Rst, pst = kin.Rst, kin.pst
+    d = contact_offsets(prm, kin)
+    pw = [pst[a][:, None] + d[a] for a in range(3)]
+    vw = point_velocities(prm, kin, d)
+    # d, pw, vw are not materialised: recomputing them in each consumer (a dozen flops per
+    # point) is cheaper than writing and re-reading nine (nb, P, *batch) arrays.
+    h, n = prm.ground(pw[0], pw[1])
+    depth = al.mul(al.sub(h, pw[2]), n[2])
     touching = depth > 0
-    vn = jnp.sum(vw * n, axis=-1)
-    fn = jnp.where(touching, jnp.maximum(cp.stiffness * depth - cp.damping * vn, 0.0), 0.0)
-    vt = vw - vn[..., None] * n
-    fmax = cp.friction * fn
-    if cp.friction_model == "anchor":
-        delta = pw - anchor
-        delta_t = delta - jnp.sum(delta * n, axis=-1, keepdims=True) * n
-        trial = -cp.tangential_stiffness * delta_t - cp.tangential_damping * vt
-        norm = jnp.sqrt(jnp.sum(trial * trial, axis=-1) + _TINY)
+    vn = al.dot(vw, n)
+    fn = jnp.where(touching, jnp.maximum(al.sub(al.mul(prm.k, depth), al.mul(prm.c, vn)), 0.0), 0.0)
+    vt = [al.sub(vw[a], al.mul(vn, n[a])) for a in range(3)]
+    fmax = al.mul(prm.mu, fn)
+    if prm.friction_model == "anchor":
+        delta = [pw[a] - anchor[a] for a in range(3)]
+        dn = al.dot(delta, n)
+        delta_t = [al.sub(delta[a], al.mul(dn, n[a])) for a in range(3)]
+        trial = [al.sub(al.mul(al.neg(prm.kt), delta_t[a]), al.mul(prm.ct, vt[a])) for a in range(3)]
+        norm = jnp.sqrt(al.dot(trial, trial) + al.TINY)
         slipping = norm > fmax
-        scale = jnp.where(slipping, fmax / norm, 1.0)
-        ft = trial * scale[..., None]
-        kt = jnp.maximum(cp.tangential_stiffness, _TINY)
-        slid = pw + ft / kt
-        new_anchor = jnp.where(
-            touching[..., None], jnp.where(slipping[..., None], slid, anchor), pw
+        ratio = jnp.where(slipping, fmax / norm, 1.0)
+        ft = [al.mul(trial[a], ratio) for a in range(3)]
+        kt = max(prm.kt, al.TINY) if al.is_const(prm.kt) else jnp.maximum(prm.kt, al.TINY)
+        inv_kt = 1.0 / kt
+        new_anchor = jnp.stack(
+            [jnp.where(touching, jnp.where(slipping, pw[a] + al.mul(ft[a], inv_kt), anchor[a]), pw[a]) for a in range(3)]
         )
     else:
-        speed = jnp.sqrt(jnp.sum(vt * vt, axis=-1) + cp.velocity_eps**2)
-        ft = -(fmax / speed)[..., None] * vt
-        new_anchor = pw
-    force_world = fn[..., None] * n + ft
-    force_body = jnp.einsum("bji,bpj->bpi", kin.R, force_world)  # Rᵀ F
-    moment = jnp.cross(system.contact_points[None], force_body)
-    wrench = jnp.concatenate([moment.sum(1), force_body.sum(1)], axis=-1)
-    return wrench, new_anchor, jnp.maximum(depth, 0.0)
+        g = -fmax * jax.lax.rsqrt(al.dot(vt, vt) + al.mul(prm.eps, prm.eps))
+        ft = [al.mul(g, vt[a]) for a in range(3)]
+        new_anchor = jnp.stack([jnp.broadcast_to(x, fn.shape) for x in pw])
+    F = [al.add(al.mul(fn, n[a]), ft[a]) for a in range(3)]  # (nb, P, *batch) world
+    F, new_anchor, depth = al.barrier((F, new_anchor, depth))
+    Fsum = [al.lead_reduce(jnp.add, x, (1,)) for x in F]
+    Msum = [al.lead_reduce(jnp.add, x, (1,)) for x in al.cross(d, F)]
+    # Body frame: f = Rᵀ (Σ F + m g), n = Rᵀ Σ d × F.
+    mcol, _ = prm.mass_col()
+    Fg = [al.add(Fsum[a], al.mul(mcol, prm.gravity[a])) for a in range(3)]
+    f_lin = [al.dot([Rst[b][a] for b in range(3)], Fg) for a in range(3)]
+    f_ang = [al.dot([Rst[b][a] for b in range(3)], Msum) for a in range(3)]
+    depth_max = jnp.maximum(al.lead_reduce(jnp.maximum, depth, (0, 1)), 0.0)
+    return al.barrier(f_ang + f_lin), new_anchor, depth_max

@@ -1,44 +1,67 @@
-"""Derived physical quantities: centre of mass, energy, momentum."""
+"""Derived physical quantities of a state, batch last: centre of mass, energy, momentum."""
 
 from __future__ import annotations
 
 import jax.numpy as jnp
 from jaxtyping import Array, Float
 
+from ..model.state import State
 from ..model.system import System
-from .kinematics import forward_kinematics, world_com_velocities
+from . import algebra as al
+from .kinematics import Kinematics
+from .params import Params
 
 
-def center_of_mass(system: System, state) -> Float[Array, "3"]:
-    """Whole-body centre of mass in world coordinates."""
-    kin = forward_kinematics(system, state)
-    return system.mass @ kin.p / jnp.sum(system.mass)
+def com_of(prm: Params, kin: Kinematics) -> list:
+    """Whole-body centre of mass from kinematics: three ``(*batch)`` arrays (world, length)."""
+    mcol, tot = prm.mass_col()
+    return [al.lead_reduce(jnp.add, mcol * kin.pst[a], (0,)) / tot for a in range(3)]
 
 
-def kinetic_energy(system: System, state) -> Float[Array, ""]:
-    """Σ ½ (m |v|² + ωᵀ I ω) over bodies."""
-    kin = forward_kinematics(system, state)
-    w, v = kin.v[:, :3], kin.v[:, 3:]
-    rot = jnp.einsum("bi,bij,bj->b", w, system.inertia, w)
-    return 0.5 * jnp.sum(system.mass * jnp.sum(v * v, -1) + rot)
+def _kin(system, state):
+    prm = Params(system, len(state.batch_shape))
+    return prm, Kinematics(prm, state)
 
 
-def potential_energy(system: System, state) -> Float[Array, ""]:
+def center_of_mass(system: System, state: State) -> Float[Array, " 3 *batch"]:
+    """Whole-body centre of mass in world coordinates (length)."""
+    prm, kin = _kin(system, state)
+    return jnp.stack(com_of(prm, kin))
+
+
+def kinetic_energy(system: System, state: State) -> Float[Array, " *batch"]:
+    """Σ ½ (m |v|² + ωᵀ I ω) over bodies (mass·length²/s²)."""
+    prm, kin = _kin(system, state)
+    total = 0.0
+    for i in range(prm.nb):
+        w, v = kin.v[i][:3], kin.v[i][3:]
+        total = al.add(total, 0.5 * (al.mul(prm.mass[i], al.dot(v, v)) + al.dot(w, al.matvec(prm.inertia[i], w))))
+    return total
+
+
+def potential_energy(system: System, state: State) -> Float[Array, " *batch"]:
     """Gravitational potential −Σ m g·p (zero at the world origin)."""
-    kin = forward_kinematics(system, state)
-    return -jnp.sum(system.mass * (kin.p @ system.gravity))
+    prm, kin = _kin(system, state)
+    mcol, _ = prm.mass_col()
+    gp = al.dot(prm.gravity, kin.pst)  # (nb, *batch)
+    return -al.lead_reduce(jnp.add, mcol * gp, (0,))
 
 
-def total_energy(system: System, state) -> Float[Array, ""]:
+def total_energy(system: System, state: State) -> Float[Array, " *batch"]:
     """Kinetic + gravitational energy (contact springs excluded)."""
     return kinetic_energy(system, state) + potential_energy(system, state)
 
 
-def momentum(system: System, state) -> tuple[Float[Array, "3"], Float[Array, "3"]]:
+def momentum(system: System, state: State) -> tuple[Float[Array, " 3 *batch"], Float[Array, " 3 *batch"]]:
     """World linear momentum and angular momentum about the world origin."""
-    kin = forward_kinematics(system, state)
-    vw = world_com_velocities(kin)
-    lin = system.mass[:, None] * vw
-    spin = jnp.einsum("bij,bjk,bk->bi", kin.R, system.inertia, kin.v[:, :3])
-    ang = spin + jnp.cross(kin.p, lin)
-    return lin.sum(0), ang.sum(0)
+    prm, kin = _kin(system, state)
+    lin, ang = [0.0] * 3, [0.0] * 3
+    for i in range(prm.nb):
+        R, m = kin.R[i], prm.mass[i]
+        w, v = kin.v[i][:3], kin.v[i][3:]
+        li = al.scale(al.matvec(R, v), m)
+        spin = al.matvec(R, al.matvec(prm.inertia[i], w))
+        ai = al.vadd(spin, al.cross(kin.p[i], li))
+        lin, ang = al.vadd(lin, li), al.vadd(ang, ai)
+    like = state.time
+    return al.stack_like(lin, like), al.stack_like(ang, like)

@@ -1,1 +1,1 @@
-"""snakejax.search."""
+"""Search: problems and budgets, annealing, the library optimizers, smoothing, the ledger."""

@@ -35,6 +35,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from ..control.controller import ControllerLayout
+from ..physics import algebra as al
 from ..task import gradients
 from ..task.objective import ObjectiveConfig, rollout
 from .optimize import CostModel, Problem
@@ -99,8 +100,11 @@ class Ledger:
                                                       checkpoint_every=checkpoint_every)
             return out.surrogate, out.score, jnp.where(jnp.isfinite(g), g, 0.0)
 
-        self._value = jax.jit(jax.vmap(value))
-        self._grad = jax.jit(jax.vmap(grad))
+        # A chunk of candidates is one batch of the engine (elementwise lanes); compiled with
+        # fast math where every lane runs the vector body.
+        fm = al.fast_math_safe(chunk)
+        self._value = al.jit(value, fast_math=fm)
+        self._grad = al.jit(grad, fast_math=fm)
         self._rows: list[tuple] = []
         self._t0 = time.perf_counter()
         self.compile_seconds = 0.0

@@ -1,1 +1,1 @@
-"""snakejax.task."""
+"""The task: the original's objective, batched evaluation, sharding, gradients, chaos."""

@@ -27,14 +27,15 @@ from jaxtyping import Array, ArrayLike, Float
 
 from ..control.controller import ControllerLayout
 from ..control.gait import GaitConfig, MarchPause
-from ..model.state import State, initial_state
+from ..model.state import broadcast_state
 from ..model.system import System
-from ..physics.integrator import simulate
+from ..physics.kinematics import initial_state
 from ..physics.quantities import center_of_mass
+from ..physics.simulate import simulate
 
 
 class TangentRecords(eqx.Module):
-    """Output of :func:`tangent_records` (add leading axes when vmapped).
+    """Output of :func:`tangent_records`.
 
     Attributes:
         time: (H,) record times (s).
@@ -52,10 +53,6 @@ class TangentRecords(eqx.Module):
     blew_up: Array
 
 
-def _state_vector(s: State) -> Float[Array, " D"]:
-    return jnp.concatenate([s.pos, s.quat, s.vel, s.q, s.qd])
-
-
 def tangent_records(
     system: System,
     theta: Float[ArrayLike, " P"],
@@ -67,6 +64,9 @@ def tangent_records(
     gait: GaitConfig | None = None,
 ) -> TangentRecords:
     """March ``n_steps`` steps and record x(t) and K tangents every ``record_every`` steps.
+
+    The K directions are pushed through the engine as one batch of K candidates (one
+    ``jax.jvp``; the primal is the same in every lane).
 
     Args:
         system: the model (vmappable over its leaves, e.g. contact stiffness).
@@ -84,22 +84,21 @@ def tangent_records(
     directions = jnp.asarray(directions, f)
     if directions.ndim != 2 or directions.shape[1] != theta.shape[0]:
         raise ValueError(f"directions must have shape (K, {theta.shape[0]}), got {directions.shape}")
-    state0 = initial_state(system)
+    K = directions.shape[0]
+    state0 = broadcast_state(initial_state(system), (K,))
     x0 = center_of_mass(system, state0)[0]
 
-    def run(th):
+    def run(th):  # th: (K, P), every row theta; the tangent differs per lane
         policy = MarchPause(controller=layout.unflatten(th), muscle_map=system.muscle_map, config=gait)
         traj = simulate(system, state0, policy, dt, n_steps, stride=record_every)
-        xs = jax.vmap(lambda s: center_of_mass(system, s)[0])(traj.states) - x0
-        sv = jax.vmap(_state_vector)(traj.states)
-        return (xs, sv), (traj.states.time, traj.blew_up)
+        frames = jax.tree_util.tree_map(lambda x: jnp.moveaxis(x, 0, -2), traj.states)  # (..., H, K)
+        xs = center_of_mass(system, frames)[0] - x0[None]  # (H, K)
+        sv = jnp.concatenate([frames.pos, frames.quat, frames.vel, frames.q, frames.qd], axis=0)  # (D, H, K)
+        return (xs, sv), (traj.states.time[:, 0], traj.blew_up[0])
 
-    def one(u):
-        (prim, tan, aux) = jax.jvp(run, (theta,), (u,), has_aux=True)
-        return prim, tan, aux
-
-    (xs, _), (dxs, dsv), (times, blew) = jax.vmap(one, out_axes=(None, 0, None))(directions)
-    return TangentRecords(time=times, x=xs, dx=dxs, state_norm=jnp.linalg.norm(dsv, axis=-1), blew_up=blew)
+    prim, tan, (times, blew) = jax.jvp(run, (jnp.broadcast_to(theta, (K,) + theta.shape),), (directions,), has_aux=True)
+    xs, dxs, dsv = prim[0][:, 0], tan[0].T, tan[1]
+    return TangentRecords(time=times, x=xs, dx=dxs, state_norm=jnp.sqrt(jnp.sum(dsv * dsv, axis=0)).T, blew_up=blew)
 
 
 def random_directions(key, k: int, dim: int, dtype=None) -> Float[Array, "K P"]:

@@ -1,27 +1,21 @@
-"""Batched evaluation of many controllers: one compiled, vmapped rollout per static config.
+"""Batched evaluation of many controllers in fixed chunks: one compiled program per static config.
 
 :func:`evaluate` scores B flat controller vectors (B, n_params) with
-:func:`snakejax.task.objective.rollout` and returns an :class:`~snakejax.task.objective.Outcome` whose
-leaves have shape (B,).  Terrain slope, friction and dt are traced arguments of the compiled
-function (changing them does not recompile); the worm spec, layout, objective config, step
-count and dtype are static and select the cached compiled function
+:func:`snakejax.task.objective.rollout` and returns an :class:`~snakejax.task.objective.Outcome`
+whose leaves have shape (B,).  Terrain slope, friction and dt are traced arguments of the
+compiled function (changing them does not recompile); the worm spec, layout, objective
+config, step count and dtype are static and select the cached compiled function
 (:func:`compiled_evaluator`).
 
-Batch-size independence: XLA compiles a vmapped program differently for different batch
-sizes, so the same candidate can differ in the last bits between a batch of 1 and a batch
-of 4 — and over the chaotic 15-s horizon last bits become different gaits (one controller
-scored 0.26 … 0.78 units/s across compilations).  :func:`evaluate` therefore always runs
-fixed-size chunks of ``chunk_size`` candidates through one compiled function (padding the
-last chunk with copies of the last candidate): a candidate's result is bit-for-bit the
-same whatever the batch size or its position in the batch.  Within a chunk every lane runs
-the same elementwise code: the floating base's 6×6 solve is an unrolled Cholesky
-(:func:`snakejax.physics.spatial.spd_solve`) because ``jnp.linalg.solve`` there made lanes 8–15 of
-a 16-wide chunk round differently from lanes 0–7 (the same controller scored 0.781 in
-lanes 0–7 and 0.418 in lanes 8–15); ``tests/test_evaluate.py`` checks positions across
-the chunk.
+Reproducibility: the objective is chaotic, so a candidate's last bits matter.  The engine is
+elementwise per candidate, so its bits depend neither on its position in a chunk nor on the
+chunk size; :func:`evaluate` still runs fixed chunks (:data:`CHUNKS`, padding the last with
+copies of the last candidate) so that one compiled program serves every batch, and compiles
+with fast math only where :func:`snakejax.physics.algebra.fast_math_safe` holds (a chunk that
+is a multiple of 64 per device), so every lane runs the vectorised loop body.
 
-For sweeps (vmap over slope, friction or dt as well) use :func:`evaluate_one` or
-:func:`snakejax.task.objective.rollout` directly under your own ``vmap``.
+For sweeps (vmap over slope, friction or dt as well) use :func:`evaluate_one` under your own
+``vmap``, or :func:`snakejax.rollout` directly.
 """
 
 from __future__ import annotations
@@ -38,40 +32,20 @@ from ..control.controller import ControllerLayout
 from ..model.spec import WormSpec
 from ..model.system import ContactParams, make_system
 from ..model.terrain import Plane
-from ..physics import integrator as integrate
+from ..physics import algebra as al
+from ..physics.simulate import DEFAULT_DT
 from .objective import ObjectiveConfig, Outcome, horizon_steps, rollout
 
-DEFAULT_DT: float = integrate.DEFAULT_DT
-"""Default simulation step (s) for evaluation and ``snakejax evaluate`` (2e-3, the
-simulator's default); change it here to change evaluation only."""
-
-ENGINES = ("soa", "vmap")
-"""``"soa"``: the batch-last structure-of-arrays rollout (:func:`snakejax.physics.soa.rollout_soa`,
-~10× faster on a CPU); ``"vmap"``: ``jax.vmap`` of the reference
-:func:`snakejax.task.objective.rollout`.  Same physics (agreement to 1e-9 in float64,
-``tests/test_soa.py``); in float32 the chaotic horizon makes their scores differ."""
-
-DEFAULT_ENGINE = "soa"
-
-CHUNKS = {"soa": 64, "vmap": 16}
-"""Smallest candidates-per-compiled-call for each engine (the last chunk is padded)."""
-
-SOA_CHUNKS = (64, 256, 1024)
-"""Chunk sizes :func:`evaluate` picks from for the SoA engine: the smallest that holds the
-batch, else the largest.  The SoA step is elementwise over candidates, so a candidate's bits
-do not depend on the chunk size (tested), and large chunks amortise XLA:CPU's per-kernel
-cost: 170k / 370k / 510k candidate-steps/s at chunk 64 / 256 / 512 for the full objective
-(``python experiments/evaluate_benchmark.py --batch 512 --chunk C``, 2 cores)."""
+CHUNKS = (64, 256, 1024)
+"""Chunk sizes :func:`evaluate` picks from: the smallest that holds the batch (per device),
+else the largest.  Large chunks amortise XLA:CPU's per-kernel cost; every size is a
+multiple of :data:`snakejax.physics.algebra.FAST_MATH_LANES`."""
 
 
-def default_chunk(engine: str, batch: int | None = None, n_devices: int = 1) -> int:
+def default_chunk(batch: int | None = None, n_devices: int = 1) -> int:
     """The chunk :func:`evaluate` uses for ``batch`` candidates (a multiple of ``n_devices``)."""
-    if engine == "soa":
-        per = -(-int(1 if batch is None else batch) // n_devices)
-        return n_devices * next((c for c in SOA_CHUNKS if c >= per), SOA_CHUNKS[-1])
-    return -(-CHUNKS[engine] // n_devices) * n_devices
-
-DEFAULT_CHUNK = CHUNKS[DEFAULT_ENGINE]
+    per = -(-int(1 if batch is None else batch) // n_devices)
+    return n_devices * next((c for c in CHUNKS if c >= per), CHUNKS[-1])
 
 
 def evaluate_one(
@@ -95,6 +69,29 @@ def evaluate_one(
     return rollout(system, theta, dt, n_steps, layout=layout, config=config)
 
 
+def _chunk_fn(spec, layout, config, n_steps, dtype, record_every=None):
+    def batch(thetas, slope, contact, dt):
+        system = make_system(spec, contact=contact, terrain=Plane(slope), dtype=jnp.dtype(dtype))
+        return rollout(system, thetas, dt, n_steps, layout=layout, config=config, record_every=record_every)
+
+    return batch
+
+
+def _jit_sharded(fn, fast_math):
+    devices = jax.devices()
+    if len(devices) > 1:
+        # Several devices (e.g. XLA_FLAGS=--xla_force_host_platform_device_count=2, one per
+        # core): split each chunk's candidates over them.  Every op is per candidate, so XLA
+        # partitions the rollout without communication and the bits do not change.
+        from jax.sharding import Mesh, NamedSharding, PartitionSpec
+
+        mesh = Mesh(np.asarray(devices), ("batch",))
+        rep = NamedSharding(mesh, PartitionSpec())
+        shardings = (NamedSharding(mesh, PartitionSpec("batch", None)), rep, rep, rep)
+        return al.jit(fn, fast_math=fast_math, in_shardings=shardings)
+    return al.jit(fn, fast_math=fast_math)
+
+
 @functools.lru_cache(maxsize=32)
 def compiled_evaluator(
     spec: WormSpec,
@@ -102,42 +99,18 @@ def compiled_evaluator(
     config: ObjectiveConfig,
     n_steps: int,
     dtype: str,
-    engine: str = "vmap",
     fast_math: bool = True,
 ):
-    """The jitted batched evaluator for one static configuration and engine (cached).
+    """The jitted chunk evaluator for one static configuration (cached).
 
-    ``fast_math`` (SoA engine only) compiles with :data:`snakejax.physics.soa.FAST_MATH_OPTIONS`;
+    ``fast_math`` compiles with :data:`snakejax.physics.algebra.FAST_MATH_OPTIONS`;
     :func:`evaluate` turns it off for chunks that are not a multiple of
-    :data:`snakejax.physics.soa.FAST_MATH_LANES` per device, where lanes could round differently.
+    :data:`~snakejax.physics.algebra.FAST_MATH_LANES` per device.
 
     Returns:
         ``fn(thetas (C, P), slope, contact, dt) -> Outcome`` with (C,) leaves.
     """
-    if engine == "soa":
-        from ..physics.soa import jit as soa_jit
-        from ..physics.soa import rollout_soa
-
-        def batch(thetas, slope, contact, dt):
-            system = make_system(spec, contact=contact, terrain=Plane(slope), dtype=jnp.dtype(dtype))
-            return rollout_soa(system, thetas, dt, n_steps, layout=layout, config=config)
-
-        devices = jax.devices()
-        if len(devices) > 1:
-            # Several devices (e.g. XLA_FLAGS=--xla_force_host_platform_device_count=2, one per
-            # core): split each chunk's candidates over them.  Every op is per candidate, so
-            # XLA partitions the rollout without communication and the bits do not change.
-            from jax.sharding import Mesh, NamedSharding, PartitionSpec
-
-            mesh = Mesh(np.asarray(devices), ("batch",))
-            rep = NamedSharding(mesh, PartitionSpec())
-            shardings = (NamedSharding(mesh, PartitionSpec("batch", None)), rep, rep, rep)
-            return soa_jit(batch, fast_math=fast_math, in_shardings=shardings)
-        return soa_jit(batch, fast_math=fast_math)
-    one = functools.partial(
-        evaluate_one, spec=spec, layout=layout, config=config, n_steps=n_steps, dtype=jnp.dtype(dtype)
-    )
-    return jax.jit(jax.vmap(one, in_axes=(0, None, None, None)))
+    return _jit_sharded(_chunk_fn(spec, layout, config, n_steps, dtype), fast_math)
 
 
 def _check_dtype(dtype):
@@ -149,19 +122,15 @@ def _check_dtype(dtype):
     return f
 
 
-def _fast_math(engine, chunk_size):
-    from ..physics.soa import fast_math_safe
-
-    return engine == "soa" and fast_math_safe(chunk_size, len(jax.devices()))
+def _fast_math(chunk_size):
+    return al.fast_math_safe(chunk_size, len(jax.devices()))
 
 
-def _prepare(spec, config, layout, dtype, dt, slope, friction, contact, n_steps, chunk_size, engine, batch=None):
+def _prepare(spec, config, layout, dtype, dt, slope, friction, contact, n_steps, chunk_size, batch=None):
     """Defaults and boundary checks shared by :func:`evaluate` and :func:`evaluate_trajectory`."""
-    if engine not in ENGINES:
-        raise ValueError(f"engine must be one of {ENGINES}, got {engine!r}")
-    n_dev = len(jax.devices()) if engine == "soa" else 1
+    n_dev = len(jax.devices())
     if chunk_size is None:
-        chunk_size = default_chunk(engine, batch, n_dev)
+        chunk_size = default_chunk(batch, n_dev)
     elif n_dev > 1 and isinstance(chunk_size, (int, np.integer)) and chunk_size % n_dev:
         raise ValueError(f"chunk_size={chunk_size} must be a multiple of the {n_dev} devices the chunk is split over")
     spec = WormSpec() if spec is None else spec
@@ -203,7 +172,6 @@ def evaluate(
     n_steps: int | None = None,
     chunk_size: int | None = None,
     validate: bool = True,
-    engine: str = DEFAULT_ENGINE,
 ) -> Outcome:
     """Score a batch of flat controller vectors.
 
@@ -219,16 +187,15 @@ def evaluate(
         dtype: float dtype of the simulation (default JAX's default float).
         n_steps: simulated steps (default :func:`~snakejax.task.objective.horizon_steps`).
         chunk_size: candidates per compiled call (default :func:`default_chunk`); results
-            never depend on B; with ``engine="vmap"`` they do (in the last bits) on ``chunk_size``.
+            depend neither on B nor on the chunk size.
         validate: check ``params`` against the layout's bounds (raise ``ValueError``).
-        engine: ``"soa"`` (default, batch-last) or ``"vmap"`` (the reference); see :data:`ENGINES`.
 
     Returns:
         :class:`~snakejax.task.objective.Outcome` with (B,) leaves ((), for a single vector).
     """
     batch = np.shape(params)[0] if np.ndim(params) == 2 else 1
     spec, config, layout, f, dt, contact, n_steps, chunk_size = _prepare(
-        spec, config, layout, dtype, dt, slope, friction, contact, n_steps, chunk_size, engine, batch=batch
+        spec, config, layout, dtype, dt, slope, friction, contact, n_steps, chunk_size, batch=batch
     )
     theta = layout.validate(params) if validate else np.asarray(params)
     single = theta.ndim == 1
@@ -238,7 +205,7 @@ def evaluate(
     B = theta.shape[0]
     if B == 0:
         raise ValueError("params holds no candidates")
-    fn = compiled_evaluator(spec, layout, config, int(n_steps), f.name, engine, _fast_math(engine, chunk_size))
+    fn = compiled_evaluator(spec, layout, config, int(n_steps), f.name, _fast_math(chunk_size))
     pad = (-B) % chunk_size
     theta = np.concatenate([theta, np.repeat(theta[-1:], pad, axis=0)]) if pad else theta
     thetas = jnp.asarray(theta, f)
@@ -282,53 +249,39 @@ def evaluate_trajectory(
     dtype=None,
     n_steps: int | None = None,
     chunk_size: int | None = None,
-    engine: str = DEFAULT_ENGINE,
 ):
     """Score one controller exactly as :func:`evaluate` does and return its recorded motion.
 
     The rollouts are chaotic, so a re-simulation compiled differently can end somewhere
-    else entirely; this runs the same vmapped chunk of ``chunk_size`` candidates (copies of
-    ``params``) through the same step loop, recording a frame every ``frame_dt`` seconds, so
-    the pictures show the motion that was scored.
+    else entirely; this runs the chunk :func:`evaluate` would (copies of ``params``) through
+    the same step loop, recording a frame every ``frame_dt`` seconds, so the pictures show
+    the motion that was scored.
 
     Returns:
-        ``(system, outcome, states)``: the model, the :class:`Outcome` (scalars) and the
-        recorded states (stacked, starting with the initial state).
+        ``(system, outcome, frames)``: the model, the :class:`Outcome` (scalars) and the
+        recorded states as one :class:`~snakejax.model.state.State` whose batch axis is
+        time, shape (T,) with T frames, starting with the initial state.
     """
-    from ..model.state import initial_state
-    from .objective import rollout_trajectory
+    from ..physics.kinematics import initial_state
 
     spec, config, layout, f, dt, contact, n_steps, chunk_size = _prepare(
-        spec, config, layout, dtype, dt, slope, friction, contact, n_steps, chunk_size, engine
+        spec, config, layout, dtype, dt, slope, friction, contact, n_steps, chunk_size
     )
     theta = layout.validate(params)
     if theta.ndim != 1:
         raise ValueError(f"evaluate_trajectory takes one parameter vector, got shape {theta.shape}")
     k = max(1, int(round(frame_dt / dt)))
     n_steps = -(-int(n_steps) // k) * k
-
     thetas = jnp.asarray(np.repeat(theta[None], chunk_size, axis=0), f)
     slope_a, dt_a = jnp.asarray(slope, f), jnp.asarray(dt, f)
-    if engine == "soa":
-        from ..physics.soa import from_soa, rollout_soa
-        from ..physics.soa import jit as soa_jit
+    run = _chunk_fn(spec, layout, config, n_steps, f.name, record_every=k)
 
-        def batch(ths, slope_a, contact, dt_a):
-            system = make_system(spec, contact=contact, terrain=Plane(slope_a), dtype=f)
-            outcome, rec = rollout_soa(system, ths, dt_a, n_steps, layout=layout, config=config, record_every=k)
-            return outcome, jax.tree_util.tree_map(lambda x: x[:, 0], from_soa(rec))
+    def lane0(ths, slope_a, contact, dt_a):
+        outcome, rec = run(ths, slope_a, contact, dt_a)
+        return jax.tree_util.tree_map(lambda x: x[..., 0], (outcome, rec))
 
-        outcome, recorded = soa_jit(batch, fast_math=_fast_math(engine, chunk_size))(thetas, slope_a, contact, dt_a)
-    else:
-
-        def one(th, slope_a, contact, dt_a):
-            system = make_system(spec, contact=contact, terrain=Plane(slope_a), dtype=f)
-            return rollout_trajectory(system, th, dt_a, n_steps, k, layout=layout, config=config)
-
-        outcome, traj = jax.jit(jax.vmap(one, in_axes=(0, None, None, None)))(thetas, slope_a, contact, dt_a)
-        recorded = jax.tree_util.tree_map(lambda x: x[0], traj.states)
-    outcome = jax.tree_util.tree_map(lambda x: x[0], outcome)
+    outcome, recorded = _jit_sharded(lane0, _fast_math(chunk_size))(thetas, slope_a, contact, dt_a)
     system = make_system(spec, contact=contact, terrain=Plane(slope), dtype=f)
     s0 = initial_state(system)
-    states = jax.tree_util.tree_map(lambda a, b: jnp.concatenate([a[None], b]), s0, recorded)
-    return system, outcome, states
+    frames = jax.tree_util.tree_map(lambda a, b: jnp.concatenate([a[..., None], jnp.moveaxis(b, 0, -1)], -1), s0, recorded)
+    return system, outcome, frames

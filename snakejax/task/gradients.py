@@ -57,7 +57,6 @@ cross-over lies; :mod:`snakejax.search.smoothing` gives the smoothed alternative
 from __future__ import annotations
 
 import dataclasses
-import math
 import time
 from typing import Callable
 
@@ -68,6 +67,7 @@ from jaxtyping import Array, ArrayLike, Float
 
 from ..control.controller import ControllerLayout
 from ..model.system import System
+from ..physics import algebra as al
 from .objective import ObjectiveConfig, Outcome, rollout
 
 MODES = ("reverse", "forward")
@@ -99,7 +99,7 @@ def auto_checkpoint(n_steps: int) -> int:
     """Block length k ≈ √n that minimises the O(n/k + k) stored states."""
     if not isinstance(n_steps, (int, np.integer)) or n_steps < 1:
         raise ValueError(f"n_steps must be a positive integer, got {n_steps!r}")
-    return max(1, int(math.isqrt(int(n_steps))))
+    return al.isqrt_steps(n_steps)
 
 
 def value_and_grad(
@@ -146,8 +146,8 @@ def objective(
     *,
     target: str = "surrogate",
     checkpoint_every: int | str | None = None,
-) -> Callable[[Float[Array, " P"]], tuple[Float[Array, ""], Outcome]]:
-    """The objective as a function ``θ (P,) -> (value, Outcome)`` (for ``has_aux=True``).
+) -> Callable[[Float[Array, " *batch P"]], tuple[Float[Array, " *batch"], Outcome]]:
+    """The objective as a function ``θ (*batch, P) -> (value (*batch), Outcome)`` (for ``has_aux=True``).
 
     Args:
         system, dt, n_steps, layout, config: as :func:`snakejax.task.objective.rollout`.
@@ -172,7 +172,7 @@ def objective(
 
 def rollout_value_and_grad(
     system: System,
-    theta: Float[ArrayLike, " P"],
+    theta: Float[ArrayLike, " *batch P"],
     dt: Float[ArrayLike, ""],
     n_steps: int,
     layout: ControllerLayout | None = None,
@@ -181,10 +181,13 @@ def rollout_value_and_grad(
     target: str = "surrogate",
     mode: str | None = None,
     checkpoint_every: int | str | None = "auto",
-) -> tuple[Outcome, Float[Array, " P"]]:
-    """Roll out θ and differentiate one of its outcomes with respect to θ.
+) -> tuple[Outcome, Float[Array, " *batch P"]]:
+    """Roll out controllers θ (*batch, P) and differentiate each one's outcome with respect to it.
 
-    Traceable and vmappable over θ (and over ``system``'s leaves and ``dt``).
+    The candidates are independent lanes of one engine program, so one reverse sweep of the
+    batch's summed target gives every candidate's own gradient, and forward mode pushes the
+    P basis directions through every lane at once.  Traceable (and vmappable over
+    ``system``'s leaves and ``dt``).
 
     Args:
         system, theta, dt, n_steps, layout, config: as :func:`snakejax.task.objective.rollout`.
@@ -197,23 +200,32 @@ def rollout_value_and_grad(
             every step.
 
     Returns:
-        ``(outcome, grad)``: the full :class:`~snakejax.task.objective.Outcome` and
-        ``d outcome.<target> / dθ`` (P,), in target units per parameter unit (weights are
-        dimensionless, the period is in s).
+        ``(outcome, grad)``: the :class:`~snakejax.task.objective.Outcome` (*batch) and
+        ``d outcome.<target> / dθ`` (*batch, P), in target units per parameter unit (weights
+        are dimensionless, the period is in s).
     """
     mode = DEFAULT_MODE if mode is None else mode
     _check_mode(mode)
     fn = objective(
-        system,
-        dt,
-        n_steps,
-        layout,
-        config,
-        target=target,
+        system, dt, n_steps, layout, config, target=target,
         checkpoint_every=checkpoint_every if mode == "reverse" else None,
     )
-    (_, out), grad = value_and_grad(fn, jnp.asarray(theta, system.dtype), mode=mode, has_aux=True)
-    return out, grad
+    theta = jnp.asarray(theta, system.dtype)
+    if mode == "reverse":
+        def summed(th):
+            value, out = fn(th)
+            return jnp.sum(value), out
+
+        (_, out), grad = jax.value_and_grad(summed, has_aux=True)(theta)
+        return out, grad
+    P = theta.shape[-1]
+
+    def one(e):
+        _, tangent, out = jax.jvp(fn, (theta,), (jnp.broadcast_to(e, theta.shape),), has_aux=True)
+        return tangent, out
+
+    tangents, out = jax.vmap(one, out_axes=(0, None))(jnp.eye(P, dtype=theta.dtype))
+    return out, jnp.moveaxis(tangents, 0, -1)
 
 
 # -- measurement ------------------------------------------------------------------------------
@@ -251,7 +263,8 @@ class CostRecord:
 
 def _timed(fn, args, repeats):
     t0 = time.perf_counter()
-    compiled = jax.jit(fn).lower(*args).compile()
+    batch = int(np.shape(args[0])[0])
+    compiled = al.jit(fn, fast_math=al.fast_math_safe(batch)).lower(*args).compile()
     t_compile = time.perf_counter() - t0
     jax.block_until_ready(compiled(*args))  # warm-up
     times = []
@@ -280,8 +293,9 @@ def measure_cost(
 ) -> list[CostRecord]:
     """Time and size the value-only and the value-and-gradient programs on a batch.
 
-    Each program is ``jit(vmap(...))`` over the B candidates in ``thetas``; the value-only
-    program is always measured first and is the unit of ``ratio``.
+    Each program runs the B candidates in ``thetas`` as one batch of the engine, compiled
+    with fast math where :func:`~snakejax.physics.algebra.fast_math_safe` allows; the
+    value-only program is always measured first and is the unit of ``ratio``.
 
     Returns:
         One :class:`CostRecord` per program, in the order of ``programs``.
@@ -298,15 +312,13 @@ def measure_cost(
     k = auto_checkpoint(n_steps) if checkpoint_every == "auto" else int(checkpoint_every)
 
     def value(th):
-        return jax.vmap(lambda t: getattr(rollout(system, t, dt, n_steps, layout, config), target))(th)
+        return getattr(rollout(system, th, dt, n_steps, layout, config), target)
 
     def grad(mode, ck):
         def f(th):
-            return jax.vmap(
-                lambda t: rollout_value_and_grad(
-                    system, t, dt, n_steps, layout, config, target=target, mode=mode, checkpoint_every=ck
-                )[1]
-            )(th)
+            return rollout_value_and_grad(
+                system, th, dt, n_steps, layout, config, target=target, mode=mode, checkpoint_every=ck
+            )[1]
 
         return f
 

@@ -40,11 +40,13 @@ from jaxtyping import Array, ArrayLike, Bool, Float
 
 from ..control.controller import ControllerLayout
 from ..control.gait import GaitCarry, GaitConfig, MarchPause, pause_torque
-from ..model.state import State, initial_state
+from ..model.state import State, broadcast_state, check_state
 from ..model.system import System
-from ..physics.integrator import Policy, simulate
-from ..physics.kinematics import forward_kinematics
-from ..physics.quantities import center_of_mass
+from ..physics import algebra as al
+from ..physics.kinematics import Kinematics, initial_state
+from ..physics.params import Params
+from ..physics.quantities import com_of
+from ..physics.simulate import Policy, as_dt, check_steps, run
 
 
 @dataclasses.dataclass(frozen=True)
@@ -92,31 +94,30 @@ def horizon_steps(config: ObjectiveConfig, dt: float) -> int:
     return int(math.ceil(config.max_time / dt - 1e-9)) + 2 * config.n_cycles + 2
 
 
-def segment_roll_sin(system: System, state: State) -> Float[Array, " nb"]:
+def segment_roll_sin(prm: Params, kin: Kinematics) -> Float[Array, " nb *batch"]:
     """``sin(roll)`` of every segment: ``|y_b · n|``, the component of its hinge axis (local +y)
     along the terrain normal below it.  0 upright or pitched, 1 lying on its side."""
-    kin = forward_kinematics(system, state)
-    y_axes = kin.R[:, :, 1]
-    normals = jax.vmap(system.terrain.normal)(kin.p[:, 0], kin.p[:, 1])
-    return jnp.abs(jnp.sum(y_axes * normals, axis=-1))
+    _, n = prm.ground(kin.pst[0], kin.pst[1])
+    y = [kin.Rst[a][1] for a in range(3)]
+    return jnp.abs(al.dot(y, n))
 
 
 class MonitorCarry(eqx.Module):
-    """What :class:`ObjectiveMonitor` tracks along a rollout.
+    """What :class:`ObjectiveMonitor` tracks along a rollout, per candidate.
 
     Attributes:
         gait: the gait's phase clock.
-        max_roll_sin: () worst ``sin(roll)`` so far in the measured window.
-        end_com: (3,) centre of mass when the last cycle ended (valid once ``done``).
-        end_time: () time when the last cycle ended (s).
-        done: () bool, the ``n_cycles``-th cycle has ended.
+        max_roll_sin: (*batch) worst ``sin(roll)`` so far in the measured window.
+        end_com: (3, *batch) centre of mass when the last cycle ended (valid once ``done``).
+        end_time: (*batch) time when the last cycle ended (s).
+        done: (*batch) bool, the ``n_cycles``-th cycle has ended.
     """
 
     gait: GaitCarry
-    max_roll_sin: Float[Array, ""]
-    end_com: Float[Array, "3"]
-    end_time: Float[Array, ""]
-    done: Bool[Array, ""]
+    max_roll_sin: Float[Array, " *batch"]
+    end_com: Float[Array, " 3 *batch"]
+    end_time: Float[Array, " *batch"]
+    done: Bool[Array, " *batch"]
 
 
 class ObjectiveMonitor(Policy):
@@ -131,25 +132,26 @@ class ObjectiveMonitor(Policy):
     n_cycles: int = eqx.field(static=True)
 
     def init(self, state: State) -> MonitorCarry:
-        f = state.time.dtype
+        f, b = state.time.dtype, state.batch_shape
         return MonitorCarry(
             gait=self.gait.init(state),
-            max_roll_sin=jnp.zeros((), f),
-            end_com=jnp.zeros(3, f),
-            end_time=jnp.zeros((), f),
-            done=jnp.array(False),
+            max_roll_sin=jnp.zeros(b, f),
+            end_com=jnp.zeros((3,) + b, f),
+            end_time=jnp.zeros(b, f),
+            done=jnp.zeros(b, bool),
         )
 
-    def __call__(self, t, state: State, carry: MonitorCarry):
-        tau, g = self.gait(t, state, carry.gait)
+    def __call__(self, t, state: State, kin: Kinematics, carry: MonitorCarry):
+        prm = Params(self.system, len(state.batch_shape))
+        tau, g = self.gait(t, state, kin, carry.gait)
         finishing = (g.cycles >= self.n_cycles) & ~carry.done
         done = carry.done | finishing
         tau = jnp.where(done, pause_torque(self.gait.config, state.q, state.qd), tau)
-        roll = jnp.max(segment_roll_sin(self.system, state))
+        roll = al.lead_reduce(jnp.maximum, segment_roll_sin(prm, kin), (0,))
         new = MonitorCarry(
             gait=g,
             max_roll_sin=jnp.where(carry.done, carry.max_roll_sin, jnp.maximum(carry.max_roll_sin, roll)),
-            end_com=jnp.where(finishing, center_of_mass(self.system, state), carry.end_com),
+            end_com=jnp.where(finishing, jnp.stack(com_of(prm, kin)), carry.end_com),
             end_time=jnp.where(finishing, t, carry.end_time),
             done=done,
         )
@@ -157,7 +159,7 @@ class ObjectiveMonitor(Policy):
 
 
 class Outcome(eqx.Module):
-    """Score and diagnostics of one rollout (scalars; a batch has a leading axis).
+    """Score and diagnostics of rollouts, every field of the candidates' batch shape (*batch).
 
     Attributes:
         score: the original's objective (length/s): ``speed``, or 0 if fell or invalid.
@@ -167,21 +169,21 @@ class Outcome(eqx.Module):
         distance: forward COM advance (length units); NaN if blew up.
         time: measured duration (s); the blow-up time if the run blew up.
         max_roll: worst segment roll in the window (rad).
-        fell: () bool, ``max_roll > roll_threshold``.
-        blew_up: () bool, the simulation failed inside the measured window.
-        completed: () bool, all ``n_cycles`` cycles ended within the horizon.
+        fell: bool, ``max_roll > roll_threshold``.
+        blew_up: bool, the simulation failed inside the measured window.
+        completed: bool, all ``n_cycles`` cycles ended within the horizon.
     """
 
-    score: Float[Array, ""]
-    surrogate: Float[Array, ""]
-    speed: Float[Array, ""]
-    body_lengths_per_s: Float[Array, ""]
-    distance: Float[Array, ""]
-    time: Float[Array, ""]
-    max_roll: Float[Array, ""]
-    fell: Bool[Array, ""]
-    blew_up: Bool[Array, ""]
-    completed: Bool[Array, ""]
+    score: Float[Array, " *batch"]
+    surrogate: Float[Array, " *batch"]
+    speed: Float[Array, " *batch"]
+    body_lengths_per_s: Float[Array, " *batch"]
+    distance: Float[Array, " *batch"]
+    time: Float[Array, " *batch"]
+    max_roll: Float[Array, " *batch"]
+    fell: Bool[Array, " *batch"]
+    blew_up: Bool[Array, " *batch"]
+    completed: Bool[Array, " *batch"]
 
     @property
     def valid(self) -> Bool[Array, ""]:
@@ -207,57 +209,43 @@ def smooth_score(speed, max_roll_sin, config: ObjectiveConfig) -> Float[Array, "
 
 def rollout(
     system: System,
-    theta: Float[ArrayLike, " P"],
-    dt: Float[ArrayLike, ""],
+    theta: Float[ArrayLike, " *batch P"],
+    dt,
     n_steps: int,
     layout: ControllerLayout | None = None,
     config: ObjectiveConfig | None = None,
     state: State | None = None,
     checkpoint_every: int | None = None,
+    unroll: int = 1,
+    record_every: int | None = None,
 ) -> Outcome:
-    """Score one flat controller vector ``theta`` (n_params,) on ``system``.
+    """Score flat controller vectors ``theta`` (*batch, n_params) on ``system``.
 
-    Pure and traceable in ``system``'s leaves, ``theta`` and ``dt``: ``vmap`` it over
-    candidates, slopes, frictions or step sizes (with one static ``n_steps``, e.g.
-    :func:`horizon_steps` of the smallest dt).  ``theta`` is not range-checked here (it may
-    be traced); use :meth:`ControllerLayout.validate` or ``from_unconstrained`` upstream.
+    One controller (P,) is batch shape ``()``; a population (B, P) is scored in one
+    elementwise program with (B,) outcomes.  Pure and traceable in ``system``'s leaves,
+    ``theta`` and ``dt`` (differentiate it, or ``vmap`` it over slopes, frictions or step sizes
+    with one static ``n_steps``, e.g. :func:`horizon_steps` of the smallest dt).  ``theta`` is
+    not range-checked here (it may be traced); use :meth:`ControllerLayout.validate` or
+    ``from_unconstrained`` upstream.
 
     Args:
         system: the model (terrain, friction, spec).
         theta: flat controller parameters, see :mod:`snakejax.control.controller`.
-        dt: step (s).
+        dt: step (s), a scalar or one per candidate.
         n_steps: simulated steps (static); at least ``horizon_steps(config, dt)``.
         layout: the parameter layout (default: N = 9 for the spec's muscles);
             ``layout.n_muscles`` must equal the spec's.
         config: objective settings (default :class:`ObjectiveConfig`()).
-        state: start state (default :func:`snakejax.initial_state`).
+        state: start state, batch ``()`` (shared) or the candidates' batch (default
+            :func:`snakejax.initial_state`).
         checkpoint_every: for reverse-mode gradients with bounded memory: checkpoint blocks
-            of this many steps (``simulate(remat=True)``); ``n_steps`` is rounded up to a
-            multiple of it (steps after the measured window do not change the result).
+            of this many steps; ``n_steps`` is rounded up to a multiple of it (steps after the
+            measured window do not change the result).
+        unroll: ``jax.lax.scan`` unroll factor of the step loop.
+        record_every: also return the states every k steps (``n_steps`` a multiple of k),
+            recorded by the very step loop that is scored: ``(outcome, states)`` with leaves
+            ``(n_steps // k, ..., *batch)``.
     """
-    return _rollout(system, theta, dt, n_steps, layout, config, state, checkpoint_every)[0]
-
-
-def rollout_trajectory(
-    system: System,
-    theta: Float[ArrayLike, " P"],
-    dt: Float[ArrayLike, ""],
-    n_steps: int,
-    record_every: int,
-    layout: ControllerLayout | None = None,
-    config: ObjectiveConfig | None = None,
-    state: State | None = None,
-):
-    """:func:`rollout` that also returns the :class:`~snakejax.physics.integrator.Trajectory`, with a
-    state recorded every ``record_every`` steps (``n_steps`` must be a multiple of it).
-
-    The step loop is the one :func:`rollout` runs, so under the same batching (see
-    :func:`snakejax.task.evaluate.evaluate_trajectory`) the recorded motion is the scored one.
-    """
-    return _rollout(system, theta, dt, n_steps, layout, config, state, None, record_every)
-
-
-def _rollout(system, theta, dt, n_steps, layout, config, state, checkpoint_every, record_every=None):
     layout = ControllerLayout(n_muscles=system.spec.n_muscles) if layout is None else layout
     config = ObjectiveConfig() if config is None else config
     if layout.n_muscles != system.spec.n_muscles:
@@ -266,33 +254,51 @@ def _rollout(system, theta, dt, n_steps, layout, config, state, checkpoint_every
         )
     f = system.dtype
     theta = jnp.asarray(theta, f)
+    if theta.ndim < 1 or theta.shape[-1] != layout.n_params:
+        raise ValueError(
+            f"theta must have shape (*batch, {layout.n_params}) (candidates × parameters), got {theta.shape}"
+        )
+    batch = theta.shape[:-1]
     state = initial_state(system) if state is None else state
-    gait = MarchPause(controller=layout.unflatten(theta), muscle_map=system.muscle_map, config=config.gait)
-    monitor = ObjectiveMonitor(gait=gait, system=system, n_cycles=config.n_cycles)
-    # Everything measured is in the monitor's carry; records are only for pictures.
-    if checkpoint_every is None:
-        traj = simulate(system, state, monitor, dt, n_steps, stride=record_every or n_steps)
+    if state.batch_shape == () and batch != ():
+        state = broadcast_state(state, batch)
+    if check_state(system, state) != batch:
+        raise ValueError(f"state batch {state.batch_shape} does not match the controllers' batch {batch}")
+    if record_every is not None:
+        if checkpoint_every is not None:
+            raise ValueError("record_every and checkpoint_every cannot be combined")
+        stride, remat, total = int(record_every), False, n_steps
+        if stride < 1 or n_steps % stride:
+            raise ValueError(f"record_every must be a positive integer dividing n_steps={n_steps}, got {record_every!r}")
+    elif checkpoint_every is None:
+        stride, remat, total = n_steps, False, n_steps
     else:
         k = int(checkpoint_every)
         if k < 1:
             raise ValueError(f"checkpoint_every must be a positive integer, got {checkpoint_every!r}")
-        n_blocks = -(-n_steps // k)
-        traj = simulate(system, state, monitor, dt, n_blocks * k, stride=k, remat=True)
-    final, carry, blew, t_bad = traj.final, traj.carry, traj.blew_up, traj.blowup_time
-    start_com = center_of_mass(system, state)
-    uphill = system.terrain.uphill(start_com[0], start_com[1])
+        stride, remat, total = k, True, -(-n_steps // k) * k
+    check_steps(total, stride)
+    prm = Params(system, len(batch))
+    dt = as_dt(dt, f, batch)
+    gait = MarchPause(controller=layout.unflatten(theta), muscle_map=system.muscle_map, config=config.gait)
+    monitor = ObjectiveMonitor(gait=gait, system=system, n_cycles=config.n_cycles)
+    # Everything measured is in the monitor's carry; records are only for pictures.
+    (final, carry, blew, t_bad, _), records = run(prm, state, monitor, monitor.init(state), dt, total, stride,
+                                                  remat, unroll)
+    start_com = jnp.stack(com_of(prm, Kinematics(prm, state)))
+    uphill = jnp.stack([jnp.broadcast_to(c, batch) for c in system.terrain.uphill(start_com[0], start_com[1])])
     completed = carry.done
-    end_com = jnp.where(completed, carry.end_com, center_of_mass(system, final))
+    end_com = jnp.where(completed, carry.end_com, jnp.stack(com_of(prm, Kinematics(prm, final))))
     end_time = jnp.where(completed, carry.end_time, final.time)
-    distance = (end_com - start_com) @ uphill
+    distance = al.lead_reduce(jnp.add, (end_com - start_com) * uphill, (0,))
     outcome = score_outcome(system, config, distance, end_time - state.time, carry.max_roll_sin, completed,
                             blew, t_bad, carry.end_time, state.time)
-    return outcome, traj
+    return outcome if record_every is None else (outcome, records)
 
 
 def score_outcome(system: System, config: ObjectiveConfig, distance, elapsed, max_sin, completed, blew, t_bad,
                   window_end, t0) -> Outcome:
-    """The scoring rule shared by both engines (elementwise: scalars or (B,) arrays).
+    """The scoring rule (elementwise over the batch).
 
     ``distance`` along the uphill direction over the ``elapsed`` measured time, the worst
     ``sin(roll)`` of the window, whether all cycles ``completed``, and the simulator's blow-up

@@ -1,11 +1,11 @@
-"""Shard the candidate batch of the SoA engine across devices.
+"""Shard the candidate batch of the engine across devices.
 
-:func:`shard_batch` places every leaf of a batch-last pytree (an
-:class:`~snakejax.physics.soa.SoAState`, torques ``(n, nj, B)``, controllers transposed to
-``(P, B)``...) on a 1-D :class:`jax.sharding.Mesh` over ``jax.devices()``, split along its
+:func:`shard_batch` places every leaf of a batch-last pytree (a
+:class:`~snakejax.model.state.State` of batch (B,), torques ``(n, nj, B)``, controllers
+transposed to ``(P, B)``...) on a 1-D :class:`jax.sharding.Mesh` over ``jax.devices()``, split along its
 **last** axis, padding B up to a multiple of the device count by repeating the last
 candidate.  :func:`sharded_simulate` and :func:`sharded_rollout` run
-:func:`snakejax.physics.soa.simulate_soa` / :func:`snakejax.physics.soa.rollout_soa` under ``jax.jit``
+:func:`snakejax.physics.simulate.simulate` / :func:`snakejax.task.objective.rollout` under ``jax.jit``
 on the sharded arrays; since every operation of the engine is elementwise per candidate,
 XLA partitions the step without any communication, and results equal the unsharded
 run's: bit-identical when both the batch and the per-device batch are whole multiples of
@@ -33,7 +33,10 @@ import jax.numpy as jnp
 import numpy as np
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
-from ..physics import soa
+from ..model.state import State
+from ..physics import algebra as al
+from ..physics.simulate import simulate
+from .objective import rollout
 
 AXIS = "batch"
 
@@ -101,23 +104,23 @@ def _n_shards(mesh: Mesh | None) -> int:
     return len(jax.devices()) if mesh is None else int(mesh.size)
 
 
-def sharded_simulate(system, state: soa.SoAState, torques, dt, n_steps: int, mesh: Mesh | None = None, **kw):
-    """:func:`snakejax.physics.soa.simulate_soa` with torques (n_steps, nj, B), batch sharded over ``mesh``.
+def sharded_simulate(system, state: State, torques, dt, n_steps: int, mesh: Mesh | None = None, **kw):
+    """:func:`snakejax.simulate` of a (B,) batch with torques (n_steps, nj, B), sharded over ``mesh``.
 
-    Returns the :class:`~snakejax.physics.soa.SoATrajectory` with the padding removed.
+    Returns the :class:`~snakejax.physics.simulate.Trajectory` with the padding removed.
     """
     (s, tq), B = shard_batch((state, jnp.asarray(torques, system.dtype)), mesh)
-    fm = soa.fast_math_safe(s.batch, _n_shards(mesh))
-    fn = soa.jit(lambda s, tq: soa.simulate_soa(system, s, tq, dt, n_steps, **kw), fast_math=fm)
+    fm = al.fast_math_safe(s.batch_shape[-1], _n_shards(mesh))
+    fn = al.jit(lambda s, tq: simulate(system, s, tq, dt, n_steps, **kw), fast_math=fm)
     return unpad(fn(s, tq), B)
 
 
 def sharded_rollout(system, thetas, dt, n_steps: int, mesh: Mesh | None = None, **kw):
-    """:func:`snakejax.physics.soa.rollout_soa` for thetas (B, n_params), candidates sharded over ``mesh``.
+    """:func:`snakejax.rollout` for thetas (B, n_params), candidates sharded over ``mesh``.
 
     Returns the :class:`~snakejax.task.objective.Outcome` with (B,) fields.
     """
     th_t, B = shard_batch(jnp.asarray(thetas, system.dtype).T, mesh)
-    fm = soa.fast_math_safe(th_t.shape[-1], _n_shards(mesh))
-    fn = soa.jit(lambda th: soa.rollout_soa(system, th.T, dt, n_steps, **kw), fast_math=fm)
+    fm = al.fast_math_safe(th_t.shape[-1], _n_shards(mesh))
+    fn = al.jit(lambda th: rollout(system, th.T, dt, n_steps, **kw), fast_math=fm)
     return unpad(fn(th_t), B)

@@ -1,1 +1,1 @@
-"""snakejax.viz."""
+"""Pictures of scored rollouts: side views, GIFs, learning curves."""

@@ -8,10 +8,10 @@ from __future__ import annotations
 
 import pathlib
 
-import jax
 import jax.numpy as jnp
 import numpy as np
 
+from ..model.state import State
 from ..model.system import System
 from ..physics.kinematics import forward_kinematics
 from ..physics.quantities import center_of_mass
@@ -30,27 +30,29 @@ def _mpl():
     return plt
 
 
-def segment_outlines(system: System, states) -> np.ndarray:
-    """Side-view outlines of every segment, shape (T, nb, 4, 2) as (x, z); ``states`` stacked on axis 0."""
+def segment_outlines(system: System, frames: State) -> np.ndarray:
+    """Side-view outlines of every segment, shape (T, nb, 4, 2) as (x, z); ``frames`` is a
+    :class:`State` whose batch axis is time (T,) (:func:`snakejax.model.state.frames`)."""
     a = system.spec.side / 2
-    corners = jnp.array([[-a, 0, -a], [a, 0, -a], [a, 0, a], [-a, 0, a]], dtype=system.dtype)
+    kin = forward_kinematics(system, frames)
+    corners = ((-a, -a), (a, -a), (a, a), (-a, a))  # (x, z) in the body frame, y = 0
+    out = []
+    for cx, cz in corners:
+        x = kin.pst[0] + kin.Rst[0][0] * cx + kin.Rst[0][2] * cz  # (nb, T)
+        z = kin.pst[2] + kin.Rst[2][0] * cx + kin.Rst[2][2] * cz
+        out.append(jnp.stack([x, z], -1))
+    return np.transpose(np.asarray(jnp.stack(out)), (2, 1, 0, 3))
 
-    def one(state):
-        kin = forward_kinematics(system, state)
-        pts = kin.p[:, None, :] + jnp.einsum("bij,cj->bci", kin.R, corners)
-        return pts[..., [0, 2]]
 
-    return np.asarray(jax.vmap(one)(states))
-
-
-def com_track(system: System, states) -> np.ndarray:
+def com_track(system: System, frames: State) -> np.ndarray:
     """Whole-body centre of mass over time, shape (T, 3)."""
-    return np.asarray(jax.vmap(lambda s: center_of_mass(system, s))(states))
+    return np.asarray(center_of_mass(system, frames)).T
 
 
 def _ground(ax, system, xlim):
-    xs = np.linspace(*xlim, 2)
-    zs = np.asarray(jax.vmap(lambda x: system.terrain.height(x, jnp.zeros_like(x)))(jnp.asarray(xs, system.dtype)))
+    xs = jnp.asarray(np.linspace(*xlim, 2), system.dtype)
+    zs = np.asarray(jnp.broadcast_to(system.terrain.height(xs, jnp.zeros_like(xs)), xs.shape))
+    xs = np.asarray(xs)
     ax.fill_between(xs, zs, zs.min() - 1.0, color="0.85", zorder=0)
     ax.plot(xs, zs, color="0.4", lw=1)
 
@@ -69,8 +71,9 @@ def _draw_worm(ax, outline, color, alpha=1.0):
 def gait_figure(system: System, states, path=None, n_snapshots: int = 6, title: str | None = None):
     """Side-view snapshots (stacked vertically, earliest on top) and COM advance vs time.
 
-    ``states`` is a stacked :class:`State` (e.g. ``traj.states``).  Saves to ``path`` if given
-    and returns the matplotlib figure.
+    ``states`` is a :class:`State` whose batch axis is time (the frames of
+    :func:`snakejax.task.evaluate.evaluate_trajectory`, or :func:`snakejax.model.state.frames`
+    of a trajectory's records).  Saves to ``path`` if given and returns the matplotlib figure.
     """
     plt = _mpl()
     outl = segment_outlines(system, states)
