@@ -36,7 +36,7 @@ from .physics.quantities import center_of_mass, kinetic_energy, momentum, potent
 from .physics.simulate import DEFAULT_DT, Policy, TimeFunction, TorqueArray, Trajectory, simulate, step
 from .search import anneal, optimize, smoothing
 from .search.ledger import Ledger
-from .search.optimize import CostModel, Problem, Result
+from .search.problem import CostModel, Problem, Result
 from .task import chaos, gradients, sharding
 from .task.evaluate import evaluate
 from .task.gradients import rollout_value_and_grad

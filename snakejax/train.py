@@ -22,6 +22,7 @@ from __future__ import annotations
 import csv
 import dataclasses
 import hashlib
+import inspect
 import json
 import os
 import pathlib
@@ -32,16 +33,26 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from .control.controller import ControllerLayout
+from .control.controller import DEFAULT_N_NODES, ControllerLayout
 from .control.files import save_controller
 from .control.gait import GaitConfig
 from .model.spec import WormSpec
+from .model.system import ContactParams
 from .search import anneal
 from .task.evaluate import DEFAULT_DT, evaluate
 from .task.objective import ObjectiveConfig, horizon_steps
 
 AGGREGATES = ("mean", "min")
-STRATEGIES = {"restart": anneal.RestartAnnealing, "metropolis": anneal.MetropolisAnnealing}
+
+
+def _defaults(cls) -> dict:
+    """Keyword defaults of ``cls.__init__`` (one source of each default)."""
+    return {k: p.default for k, p in inspect.signature(cls.__init__).parameters.items() if p.default is not p.empty}
+
+
+_ANNEAL = _defaults(anneal.AnnealConfig)
+_CONTACT = _defaults(ContactParams)
+STRATEGIES = anneal.STRATEGIES
 CHECKPOINT_VERSION = 1
 HISTORY_FIELDS = (
     "iteration",
@@ -61,12 +72,20 @@ HISTORY_FIELDS = (
 class TrainConfig:
     """Everything that determines a training run's result (saved as ``config.json``).
 
+    A flat record (one field a ``snakejax train`` flag, one line of ``config.json``) whose
+    defaults are read from their one source: :class:`~snakejax.search.anneal.AnnealConfig`
+    (population, r0, cooling, …), :class:`~snakejax.control.gait.GaitConfig` (march and
+    pause times), :class:`~snakejax.task.objective.ObjectiveConfig` (cycles),
+    :class:`~snakejax.model.system.ContactParams` (friction) and
+    :data:`~snakejax.physics.simulate.DEFAULT_DT`.  :meth:`objective` and
+    :meth:`anneal_config` build the nested configurations the search runs with.
+
     The default budget (64 candidates × 15 iterations) finishes in a few minutes on 2 cores;
     the original ran 105 candidates × 100 iterations.
     """
 
     strategy: str = "restart"
-    population: int = 64
+    population: int = _ANNEAL["population"]
     iterations: int = 15
     seed: int = 0
     slope: float = 0.0
@@ -74,17 +93,17 @@ class TrainConfig:
     aggregate: str = "mean"
     replicas: int = 1
     replica_noise: float = 1e-4
-    friction: float = 1.0
+    friction: float = _CONTACT["friction"]
     dt: float = DEFAULT_DT
-    n_nodes: int = 9
-    r0: float = 1.0
-    cooling: float = 0.99
-    neighbour_scale: float = 0.05
-    temperature0: float = 0.05
-    temperature_cooling: float = 0.97
-    march_time: float = 3.0
-    max_pause: float = 2.0
-    n_cycles: int = 3
+    n_nodes: int = DEFAULT_N_NODES
+    r0: float = _ANNEAL["r0"]
+    cooling: float = _ANNEAL["cooling"]
+    neighbour_scale: float = _ANNEAL["neighbour_scale"]
+    temperature0: float = _ANNEAL["temperature0"]
+    temperature_cooling: float = _ANNEAL["temperature_cooling"]
+    march_time: float = GaitConfig.march_time
+    max_pause: float = GaitConfig.max_pause
+    n_cycles: int = ObjectiveConfig.n_cycles
     dtype: str = "float32"
 
     def __post_init__(self):
@@ -109,14 +128,7 @@ class TrainConfig:
         self.objective()  # range checks of the gait timing
         if self.dtype not in ("float32", "float64"):
             raise ValueError(f"dtype must be float32 or float64, got {self.dtype!r}")
-        anneal.AnnealConfig(  # range checks of the annealing hyperparameters
-            population=self.population,
-            r0=self.r0,
-            cooling=self.cooling,
-            neighbour_scale=self.neighbour_scale,
-            temperature0=self.temperature0,
-            temperature_cooling=self.temperature_cooling,
-        )
+        self.anneal_config()  # range checks of the annealing hyperparameters
 
     @property
     def slopes(self) -> tuple[float, ...]:
@@ -168,7 +180,7 @@ class Trainer:
         self.n_steps = horizon_steps(self.objective, config.dt)
         lo, hi = self.layout.bounds()
         f = jnp.dtype(config.dtype)
-        self.strategy = STRATEGIES[config.strategy](jnp.asarray(lo, f), jnp.asarray(hi, f))
+        self.strategy = anneal.make_strategy(config.strategy, jnp.asarray(lo, f), jnp.asarray(hi, f))
         self.acfg = jax.tree_util.tree_map(
             lambda x: x.astype(f) if eqx_is_float(x) else x, config.anneal_config()
         )
@@ -388,86 +400,3 @@ def train(config: TrainConfig, out, resume: bool = False, progress: bool = True,
         fig.gait_artifacts(best, trainer.layout, trainer.spec, trainer.objective, config, out)
     (out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
     return summary
-
-
-def add_arguments(p):
-    d = TrainConfig()
-    p.add_argument("--population", type=int, default=d.population, help=f"candidates per iteration (default {d.population})")
-    p.add_argument("--iterations", type=int, default=d.iterations, help=f"iterations (default {d.iterations})")
-    p.add_argument("--seed", type=int, default=d.seed)
-    p.add_argument("--out", default=None, help="run folder (default runs/train-seed<S>)")
-    p.add_argument("--slope", type=float, default=d.slope, help="terrain slope ratio")
-    p.add_argument("--slopes", type=str, default=None,
-                   help="comma-separated slope ratios to train on at once (overrides --slope), e.g. 0,0.1,0.2")
-    p.add_argument("--aggregate", choices=AGGREGATES, default=d.aggregate,
-                   help="combine the slopes' scores by their mean or their minimum (worst case)")
-    p.add_argument("--friction", type=float, default=d.friction)
-    p.add_argument("--dt", type=float, default=d.dt)
-    p.add_argument("--strategy", choices=sorted(STRATEGIES), default=d.strategy)
-    p.add_argument("--neighbour-scale", type=float, default=d.neighbour_scale)
-    p.add_argument("--cooling", type=float, default=d.cooling)
-    p.add_argument("--replicas", type=int, default=d.replicas,
-                   help="score each candidate as the mean of R nudged copies (robust to chaos; R× cost)")
-    p.add_argument("--replica-noise", type=float, default=d.replica_noise,
-                   help="std of the replicas' parameter nudges, as a fraction of each bound's range")
-    p.add_argument("--march-time", type=float, default=d.march_time, help="march duration per cycle (s)")
-    p.add_argument("--max-pause", type=float, default=d.max_pause, help="longest pause per cycle (s)")
-    p.add_argument("--cycles", type=int, default=d.n_cycles, help="march/pause cycles averaged (original: 3)")
-    p.add_argument("--dtype", choices=["float32", "float64"], default=d.dtype)
-    p.add_argument("--resume", metavar="RUN", default=None, help="continue an interrupted run folder")
-    p.add_argument("--no-figures", action="store_true", help="skip figures and the GIF")
-    p.add_argument("--json", action="store_true", help="print a final JSON object")
-
-
-def run(args) -> int:
-    if args.dtype == "float64" or (args.resume and _resume_dtype(args.resume) == "float64"):
-        jax.config.update("jax_enable_x64", True)
-    if args.resume:
-        out = pathlib.Path(args.resume)
-        config = None
-    else:
-        slopes = [args.slope] if args.slopes is None else _parse_floats(args.slopes, "--slopes")
-        config = TrainConfig(
-            strategy=args.strategy,
-            population=args.population,
-            iterations=args.iterations,
-            seed=args.seed,
-            slope=slopes[0],
-            extra_slopes=tuple(slopes[1:]),
-            aggregate=args.aggregate,
-            replicas=args.replicas,
-            replica_noise=args.replica_noise,
-            friction=args.friction,
-            dt=args.dt,
-            neighbour_scale=args.neighbour_scale,
-            cooling=args.cooling,
-            march_time=args.march_time,
-            max_pause=args.max_pause,
-            n_cycles=args.cycles,
-            dtype=args.dtype,
-        )
-        out = pathlib.Path(args.out or f"runs/train-seed{args.seed}")
-    summary = train(config or TrainConfig(), out, resume=bool(args.resume), progress=not args.json, figures=not args.no_figures)
-    if args.json:
-        print(json.dumps({k: v for k, v in summary.items() if k != "config"}))
-    else:
-        print(f"run folder: {summary['run_dir']}")
-        print(f"best speed: {summary['best_speed']:.4f} length units/s ({summary['best_body_lengths_per_s']:.4f} body lengths/s)")
-    return 0
-
-
-def _parse_floats(text: str, flag: str) -> list[float]:
-    try:
-        vals = [float(x) for x in text.split(",") if x.strip()]
-    except ValueError:
-        raise ValueError(f"{flag} must be comma-separated numbers, got {text!r}") from None
-    if not vals:
-        raise ValueError(f"{flag} is empty")
-    return vals
-
-
-def _resume_dtype(run_dir) -> str | None:
-    try:
-        return json.loads((pathlib.Path(run_dir) / "config.json").read_text()).get("dtype")
-    except Exception:
-        return None

@@ -15,7 +15,7 @@ import sys
 COMMANDS = {
     "demo": ("snakejax.cli.demo", "simulate a travelling-wave gait and write a side-view figure and a GIF"),
     "evaluate": ("snakejax.cli.evaluate", "score a controller (preset or JSON file) with the original's objective"),
-    "train": ("snakejax.train", "learn a gait with batched simulated annealing (the main job)"),
+    "train": ("snakejax.cli.train", "learn a gait with batched simulated annealing (the main job)"),
     "animate": ("snakejax.cli.animate", "render the gait GIF of a controller (preset or JSON file)"),
 }
 

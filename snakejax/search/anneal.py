@@ -255,3 +255,14 @@ def anneal_scan(strategy: Strategy, config: AnnealConfig, evaluate: Evaluate, ke
     and ``key``).  Returns the final state and the stacked per-iteration records."""
     state = strategy.init(init_key(key), config)
     return jax.lax.scan(lambda st, _: iteration(strategy, config, evaluate, key, st), state, None, length=iterations)
+
+
+STRATEGIES: dict[str, type[Strategy]] = {"restart": RestartAnnealing, "metropolis": MetropolisAnnealing}
+"""The annealing strategies by name (``snakejax train --strategy``, :func:`snakejax.search.optimize.annealing`)."""
+
+
+def make_strategy(name: str, lower, upper) -> Strategy:
+    """The strategy called ``name`` (a key of :data:`STRATEGIES`) on the box ``[lower, upper]``."""
+    if name not in STRATEGIES:
+        raise ValueError(f"annealing strategy must be one of {sorted(STRATEGIES)}, got {name!r}")
+    return STRATEGIES[name](lower, upper)

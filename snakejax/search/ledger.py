@@ -38,7 +38,7 @@ from ..control.controller import ControllerLayout
 from ..physics import algebra as al
 from ..task import gradients
 from ..task.objective import ObjectiveConfig, rollout
-from .optimize import CostModel, Problem
+from .problem import CostModel, Problem
 
 KIND_VALUE = 0
 KIND_GRADIENT = 1

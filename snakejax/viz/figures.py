@@ -10,6 +10,7 @@ import numpy as np
 
 from ..control.controller import ControllerLayout
 from ..model.spec import WormSpec
+from ..physics.simulate import DEFAULT_DT
 from ..task.evaluate import evaluate_trajectory
 from ..task.objective import ObjectiveConfig
 from .render import _mpl, gait_figure, save_gif
@@ -66,7 +67,7 @@ def control_functions(theta, layout: ControllerLayout, path=None):
 
 
 def gait_trajectory(theta, layout: ControllerLayout, spec: WormSpec, objective: ObjectiveConfig, slope=0.0,
-                    friction=1.0, dt=2e-3, dtype="float32", frame_dt=0.04):
+                    friction=None, dt=DEFAULT_DT, dtype="float32", frame_dt=0.04):
     """The scored march/pause motion of ``theta``: (system, outcome, recorded states, frame dt).
 
     Runs :func:`snakejax.task.evaluate.evaluate_trajectory`, i.e. the evaluation's own batched
