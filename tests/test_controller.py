@@ -165,7 +165,7 @@ def test_controller_file_round_trip_and_errors(tmp_path):
     with pytest.raises(ValueError, match="unknown controller"):
         resolve_controller("lee2010")
     bad = tmp_path / "bad.json"
-    bad.write_text('{"format": "snakejax.control.controller", "params": [0.1, ')
+    bad.write_text('{"format": "snakejax.controller", "params": [0.1, ')
     with pytest.raises(ValueError, match="not valid JSON"):
         load_controller(bad)
     good = controller_to_dict(lee2009(), name="x")
@@ -187,3 +187,24 @@ def test_controller_file_round_trip_and_errors(tmp_path):
             controller_from_dict({**good, **change})
     with pytest.raises(ValueError, match="JSON object"):
         controller_from_dict([1, 2])
+
+
+def test_batch_last_controllers_equal_one_at_a_time():
+    """``tent_basis`` puts the node axis first; ``unflatten`` of a (B, P) batch gives weights
+    (nm, N, B), and a batch of controllers produces every candidate's own torques."""
+    n = 9
+    s = jnp.linspace(-1.3, 2.7, 11)
+    np.testing.assert_array_equal(tent_basis(s, n), jax.vmap(lambda p: tent_basis(p, n))(s).T)
+    layout = ControllerLayout()
+    thetas = np.asarray(layout.sample(jax.random.PRNGKey(0), (4,), dtype=jnp.float32))
+    ctrl = layout.unflatten(thetas)
+    assert ctrl.weights.shape == (3, n, 4) and ctrl.period.shape == (4,)
+    np.testing.assert_array_equal(layout.flatten(ctrl), thetas)
+    t = jnp.asarray([0.0, 0.1, 0.37, 1.9], jnp.float32)
+    mm = np.asarray(sj.make_system().muscle_map)
+    batch = ctrl.joint_torques(mm, t)
+    assert batch.shape == (9, 4)
+    for i in range(4):
+        one = layout.unflatten(thetas[i])
+        np.testing.assert_allclose(batch[:, i], one.joint_torques(mm, t[i]), rtol=1e-6, atol=1e-5)
+        np.testing.assert_allclose(one.joint_torques(mm, t[i]), mm @ one.muscle_torques(t[i]), rtol=1e-6, atol=1e-5)

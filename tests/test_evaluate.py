@@ -24,10 +24,10 @@ def _candidates():
     return lee2009(), others
 
 
-@pytest.mark.parametrize("engine,dtype", [("soa", jnp.float32), ("soa", jnp.float64), ("vmap", jnp.float32)])
-def test_result_independent_of_batch_size_and_position(engine, dtype):
+@pytest.mark.parametrize("dtype", [jnp.float32, jnp.float64])
+def test_result_independent_of_batch_size_and_position(dtype):
     theta, others = _candidates()
-    kw = dict(config=SHORT, dtype=dtype, chunk_size=4, slope=0.1, friction=0.8, engine=engine)
+    kw = dict(config=SHORT, dtype=dtype, chunk_size=4, slope=0.1, friction=0.8)
     alone = evaluate(theta[None], **kw)
     first = evaluate(np.concatenate([theta[None], others]), **kw)
     last = evaluate(np.concatenate([others, theta[None]]), **kw)
@@ -46,20 +46,20 @@ def test_result_independent_of_batch_size_and_position(engine, dtype):
     assert len(set(np.asarray(first.distance).tolist())) == 4
     # Same static config, other slope: the compiled function is reused.
     fn = compiled_evaluator(
-        sj.WormSpec(), ControllerLayout(), SHORT, sj.horizon_steps(SHORT, DEFAULT_DT), jnp.dtype(dtype).name, engine,
-        False,  # a chunk of 4 is not a multiple of snakejax.physics.soa.FAST_MATH_LANES: compiled plain
+        sj.WormSpec(), ControllerLayout(), SHORT, sj.horizon_steps(SHORT, DEFAULT_DT), jnp.dtype(dtype).name,
+        False,  # a chunk of 4 is not a multiple of snakejax.physics.algebra.FAST_MATH_LANES: compiled plain
     )
     evaluate(theta, **{**kw, "slope": 0.0})
     assert fn._cache_size() == 1
 
 
-def test_soa_default_chunk_grows_with_the_batch_without_changing_bits():
-    from snakejax.task.evaluate import SOA_CHUNKS, default_chunk
+def test_default_chunk_grows_with_the_batch_without_changing_bits():
+    from snakejax.physics.algebra import fast_math_safe
+    from snakejax.task.evaluate import CHUNKS, default_chunk
 
-    assert [default_chunk("soa", b) for b in (1, 64, 65, 300, 5000)] == [64, 64, 256, 1024, 1024]
-    assert default_chunk("soa", 100, n_devices=2) == 128 and default_chunk("vmap", 5000) == 16
-    assert SOA_CHUNKS == tuple(sorted(SOA_CHUNKS))
-    from snakejax.physics.soa import fast_math_safe
+    assert [default_chunk(b) for b in (1, 64, 65, 300, 5000)] == [64, 64, 256, 1024, 1024]
+    assert default_chunk(100, n_devices=2) == 128
+    assert CHUNKS == tuple(sorted(CHUNKS))
 
     assert fast_math_safe(64) and fast_math_safe(128, 2) and not fast_math_safe(64, 2) and not fast_math_safe(16)
     assert not fast_math_safe(129, 2)
@@ -101,27 +101,25 @@ def test_bad_input_raises_value_error():
         evaluate(theta, config=SHORT, spec=sj.WormSpec(n_muscles=2), layout=ControllerLayout())
     with pytest.raises(ValueError, match="chunk_size"):
         evaluate(theta, config=SHORT, chunk_size=0)
-    with pytest.raises(ValueError, match="engine"):
-        evaluate(theta, config=SHORT, engine="gpu")
+    with pytest.raises(TypeError, match="engine"):  # one engine: the old switch is gone, not ignored
+        evaluate(theta, config=SHORT, engine="vmap")
     with pytest.raises(ValueError, match="no candidates"):
         evaluate(np.zeros((0, 28)), config=SHORT)
 
 
-@pytest.mark.parametrize(
-    "engine,chunk", [pytest.param("vmap", 16, marks=pytest.mark.slow), ("soa", 64), pytest.param("soa", 16, marks=pytest.mark.slow)]
-)
-def test_lanes_of_a_chunk_agree_bit_for_bit_over_a_chaotic_horizon(engine, chunk):
+@pytest.mark.parametrize("chunk", [64, pytest.param(16, marks=pytest.mark.slow)])
+def test_lanes_of_a_chunk_agree_bit_for_bit_over_a_chaotic_horizon(chunk):
     """Lanes 8–15 of a 16-wide chunk once rounded differently from lanes 0–7 (a batched
     ``jnp.linalg.solve``); over three cycles the chaotic rollout turned that into 4.58 vs
-    4.63 length units for this very controller and batch.  Every lane must now agree, for
-    the SoA engine both with fast math (chunk 64) and without (chunk 16, not a multiple of
-    ``snakejax.physics.soa.FAST_MATH_LANES``, where fast math would split lanes 8–15 off)."""
+    4.63 length units for this very controller and batch.  Every lane must now agree, with
+    fast math (chunk 64) and without (chunk 16, not a multiple of
+    ``snakejax.physics.algebra.FAST_MATH_LANES``, where fast math would split lanes 8–15 off)."""
     import jax
 
     theta = np.asarray(sj.load_controller(ROOT / "docs" / "controllers" / "default_seed0.json").params)
     others = np.asarray(ControllerLayout().sample(jax.random.PRNGKey(1), (chunk,), dtype=jnp.float32))
     cfg = ObjectiveConfig(gait=GaitConfig(march_time=1.0), n_cycles=3)
-    kw = dict(config=cfg, dtype=jnp.float32, engine=engine, chunk_size=chunk)
+    kw = dict(config=cfg, dtype=jnp.float32, chunk_size=chunk)
     alone = np.asarray(evaluate(theta[None], **kw).distance)[0]
     for pos in (0, 8, chunk - 1):
         batch = others.copy()

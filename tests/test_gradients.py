@@ -72,6 +72,24 @@ def test_reverse_forward_checkpoint_and_finite_differences_agree():
     _check_worm(3)
 
 
+def test_batched_gradients_are_each_candidates_own():
+    """A (B, P) batch is one engine program: one reverse sweep of the summed target gives every
+    candidate its own gradient, and forward mode pushes the basis through every lane."""
+    system, layout, theta = _setup(3)
+    other = jnp.clip(theta[::-1], 0.05, 0.95).at[-1].set(0.6123)
+    batch = jnp.stack([theta, other])
+    n = horizon_steps(SMOOTH, DT)
+    for mode in gradients.MODES:
+        out, g = gradients.rollout_value_and_grad(system, batch, DT, n, layout, SMOOTH, mode=mode, checkpoint_every=16)
+        assert g.shape == batch.shape and out.surrogate.shape == (2,)
+        for i in range(2):
+            o1, g1 = gradients.rollout_value_and_grad(system, batch[i], DT, n, layout, SMOOTH, mode=mode,
+                                                      checkpoint_every=16)
+            np.testing.assert_allclose(float(out.surrogate[i]), float(o1.surrogate), rtol=1e-12)
+            np.testing.assert_allclose(g[i], g1, rtol=1e-9, atol=1e-12 * float(np.abs(g1).max()))
+    assert not np.allclose(g[0], g[1])  # different candidates, different gradients
+
+
 @pytest.mark.slow
 def test_default_worm_gradients_match_finite_differences():
     _check_worm(10, n_dirs=6)

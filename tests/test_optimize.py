@@ -112,6 +112,27 @@ def test_zeroth_order_wrappers_improve_and_respect_bounds():
     assert np.all(np.asarray(hybrid.n_gradients) > 0)
 
 
+def test_minimise_entry_point_runs_every_method_by_name():
+    """``optimize.minimise(problem, name, budget, ...)`` is the one entry over the METHODS table:
+    the same answers as the wrappers it names, starts drawn from the key when not given."""
+    budget = 60 * COST.gradient()
+    direct = optimize.optimistix_minimise(PROBLEM, X0, budget, "bfgs")
+    via = optimize.minimise(PROBLEM, "bfgs", budget, x0=X0)
+    np.testing.assert_array_equal(np.asarray(via.params), np.asarray(direct.params))
+    drawn = optimize.minimise(PROBLEM, "lbfgsb", budget, key=jax.random.PRNGKey(3), n_starts=2)
+    assert drawn.params.shape == (2, 5) and np.all(np.asarray(drawn.loss) < BOX_MIN + 0.05)
+    ann = optimize.minimise(PROBLEM, "anneal-restart", 50 * COST.value() * 16, key=jax.random.PRNGKey(4), n_starts=2,
+                            config=optimize.anneal.AnnealConfig(population=16))
+    assert ann.method == "anneal-restart" and ann.params.shape == (2, 5)
+    assert set(optimize.METHODS) >= {"bfgs", "lbfgsb", "adam", "anneal-restart", "anneal-metropolis", "cma-es"}
+    with pytest.raises(ValueError, match="unknown method"):
+        optimize.minimise(PROBLEM, "newton", budget, x0=X0)
+    with pytest.raises(ValueError, match="PRNG key"):
+        optimize.minimise(PROBLEM, "anneal-restart", budget)
+    with pytest.raises(ValueError, match="draws its own starts"):
+        optimize.minimise(PROBLEM, "anneal-restart", budget, x0=X0, key=jax.random.PRNGKey(0))
+
+
 @pytest.mark.skipif(optimize.evosax_available(), reason="evosax is installed")
 def test_evosax_missing_is_reported():
     with pytest.raises(ImportError, match="evosax"):

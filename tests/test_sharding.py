@@ -1,4 +1,4 @@
-"""Sharding the SoA batch over (forced) host devices gives the unsharded results (issue 7)."""
+"""Sharding the batch over (forced) host devices gives the unsharded results (issue 7)."""
 
 import json
 import os
@@ -16,7 +16,8 @@ SCRIPT = textwrap.dedent(
     import jax.numpy as jnp
     import numpy as np
     import snakejax as sj
-    from snakejax import sharding, soa
+    from snakejax import sharding
+    from snakejax.model.state import broadcast_state
     from snakejax.control.controller import ControllerLayout
     from snakejax.control.gait import GaitConfig
     from snakejax.task.objective import ObjectiveConfig
@@ -27,9 +28,9 @@ SCRIPT = textwrap.dedent(
     n = 30
     rng = np.random.default_rng(0)
     # B = 16: both programs run whole SIMD vectors per lane -> bit-identical.
-    s16 = soa.broadcast_soa(sj.initial_state(system, clearance=0.01), 16)
+    s16 = broadcast_state(sj.initial_state(system, clearance=0.01), (16,))
     tq16 = jnp.asarray(rng.normal(0, 20, (n, 3, 16)))
-    ref = soa.simulate_soa(system, s16, tq16, 2e-3, n)
+    ref = sj.simulate(system, s16, tq16, 2e-3, n)
     got = sharding.sharded_simulate(system, s16, tq16, 2e-3, n)
     shards = len(got.final.pos.sharding.device_set)
     same = all(bool(np.array_equal(a, b)) for a, b in zip(jax.tree_util.tree_leaves(ref.final),
@@ -37,7 +38,7 @@ SCRIPT = textwrap.dedent(
     # B = 5 is padded to 6 (3 lanes per device): vector-remainder code differs in rounding only.
     B = 5
     s0, tq = jax.tree_util.tree_map(lambda x: x[..., :B], (s16, tq16))
-    ref5 = soa.simulate_soa(system, s0, tq, 2e-3, n)
+    ref5 = sj.simulate(system, s0, tq, 2e-3, n)
     got5 = sharding.sharded_simulate(system, s0, tq, 2e-3, n)
     err5 = max(float(np.max(np.abs(a - b))) for a, b in zip(jax.tree_util.tree_leaves(ref5.final),
                                                            jax.tree_util.tree_leaves(got5.final)))
@@ -45,7 +46,7 @@ SCRIPT = textwrap.dedent(
     thetas = layout.sample(jax.random.PRNGKey(1), (B,), jnp.float64)
     cfg = ObjectiveConfig(gait=GaitConfig(march_time=0.05, max_pause=0.03), n_cycles=1)
     m = sj.horizon_steps(cfg, 2e-3)
-    o_ref = soa.rollout_soa(system, thetas, 2e-3, m, config=cfg)
+    o_ref = sj.rollout(system, thetas, 2e-3, m, config=cfg)
     o_got = sharding.sharded_rollout(system, thetas, 2e-3, m, config=cfg)
     same_o = all(bool(np.allclose(np.asarray(getattr(o_ref, k)), np.asarray(getattr(o_got, k)), rtol=1e-12,
                                   atol=1e-14, equal_nan=True))
@@ -55,7 +56,7 @@ SCRIPT = textwrap.dedent(
     # (A different program than evaluate's own, so compared to rounding in float64.)
     th16 = np.asarray(layout.sample(jax.random.PRNGKey(2), (16,), jnp.float64))
     e_got = evaluate(th16, spec=spec, config=cfg, dtype=jnp.float64, chunk_size=16)
-    one_dev = jax.jit(lambda t: soa.rollout_soa(system, t, 2e-3, m, config=cfg), device=jax.devices()[0])
+    one_dev = jax.jit(lambda t: sj.rollout(system, t, 2e-3, m, config=cfg), device=jax.devices()[0])
     e_ref = one_dev(jnp.asarray(th16))
     same_eval = bool(np.allclose(np.asarray(e_got.distance), np.asarray(e_ref.distance), rtol=1e-10, atol=1e-13))
     print(json.dumps(dict(devices=len(jax.devices()), shards=shards, same=same, same_outcome=same_o,

@@ -1,9 +1,9 @@
 """Controller files: JSON holding a flat parameter vector, its layout and the worm it was learned for.
 
-Format (``"format": "snakejax.control.controller"``, ``"version": 1``)::
+Format (``"format": "snakejax.controller"``, ``"version": 1``)::
 
     {
-      "format": "snakejax.control.controller",
+      "format": "snakejax.controller",
       "version": 1,
       "name": "lee2009",                     # optional label
       "n_nodes": 9,                          # N, tent functions per muscle
@@ -32,7 +32,7 @@ import numpy as np
 from ..model.spec import WormSpec
 from .controller import PRESETS, ControllerLayout
 
-FORMAT = "snakejax.control.controller"
+FORMAT = "snakejax.controller"
 VERSION = 1
 
 

@@ -564,8 +564,7 @@ def minimise(
         return fn(problem, jax.random.split(key, S), budget, args=args, **opts)
     k_start, k_run = jax.random.split(key) if key is not None else (None, None)
     if x0 is None:
-        lo, hi = problem.lower, problem.upper
-        x0 = lo + (hi - lo) * jax.random.uniform(k_start, (S,) + lo.shape, lo.dtype)
+        x0 = problem.sample(k_start, S)
     if fn in _NEEDS_KEY:
         opts.setdefault("key", k_run)
     elif fn is optax_adam and k_run is not None:
