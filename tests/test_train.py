@@ -154,4 +154,4 @@ def test_the_recorded_motion_is_the_scored_one():
     scored = evaluate(lee2009(), config=cfg)
     _, again, states = evaluate_trajectory(lee2009(), config=cfg)
     assert float(again.distance) == float(scored.distance)  # bit for bit: the picture is the scored run
-    assert states.pos.shape[0] > 20
+    assert states.pos.shape[0] == 3 and states.batch_shape[0] > 20  # frames are the batch axis (time)

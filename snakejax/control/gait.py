@@ -27,11 +27,8 @@ Switching (``GaitConfig.switching``):
 
 Default: ``pause="constant"``, ``switching="hard"`` — the original's gait, so the default
 objective is the original's and the ``lee2009`` preset is scored under the kind of pause it
-was learned with.  The PD pause settles more reliably: on 32 controllers (lee2009 plus 31
-random ones; default settings, dt = 2e-3 s, float32) 26 rollouts had at least one pause
-end on the straight-and-still test against 20 with the constant torque, and the measured
-three-cycle window averaged 12.5 s against 14.0 s (at most 15 s); the constant law keeps
-the joints chattering (|q̇| of several rad/s) around its dead band.  Use ``pause="pd"`` for
+was learned with.  The PD pause settles more reliably (the README gives the measured
+fractions); the constant law keeps the joints chattering around its dead band.  Use ``pause="pd"`` for
 reliable straightening, and together with ``switching="smooth"`` for gradients (the
 smooth constant law ``tanh(q/straight_tol)`` is a stiff, undamped high-gain law).  With
 either, a march often leaves joints folded at the ±90° limits with part of the body

@@ -15,28 +15,12 @@ differentiate it:
   the forward pass (``jax.jvp`` vmapped over the basis, i.e. ``jax.jacfwd``); the primal is
   computed once, memory does not grow with n, and the cost grows with the 28 directions.
 
-Which is cheaper is measured, not assumed: ``experiments/gradient_cost.py`` times both on
-the worm and reads the compiled programs' memory (``jit(...).lower(...).compile()
-.memory_analysis()``, XLA's temporary buffers).  On the 2-core CPU it was written on
-(float32, dt = 2 ms, smooth PD gait; ``results/gradient_cost/cost.json``), in forward
-passes of the same batch, and temporary memory:
-
-===================================  =================  =================  ================
-horizon (steps, batch)               reverse, plain     reverse, k = √n    forward, 28 dirs
-===================================  =================  =================  ================
-0.8 s: 1 cycle (404 steps, 8)        5.8×, 77 MiB       6.1×, 4.3 MiB      20.3×, 2.8 MiB
-15 s: the original's (7508, 1)       5.4×, 177 MiB      5.2×, 2.2 MiB      20.8×, 0.4 MiB
-===================================  =================  =================  ================
-
-so **reverse mode with checkpointing** is the default (:data:`DEFAULT_MODE`): about as fast
-as plain reverse mode (the recomputation is one extra forward pass, partly paid back by
-the smaller working set), ~4× cheaper than forward mode over 28 directions, and its memory
-stays at a few MiB over the full 15-s horizon where plain reverse mode needs 177 MiB per
-rollout.  :data:`REVERSE_COST` / :data:`FORWARD_COST` hold the measured ratios; budgets in
-simulated steps charge a value-and-gradient at that many forward passes
-(:class:`snakejax.search.optimize.CostModel`; ``experiments/gradient_vs_annealing.py`` re-measures
-the ratio on its own compiled programs).  The ratio depends on the batch (forward passes
-vectorise over a batch better than backward passes do on a CPU).
+Which is cheaper is measured, not assumed (``experiments/gradient_cost.py`` times both and
+reads the compiled programs' memory; the numbers are in the README): **reverse mode with
+checkpointing** is the default (:data:`DEFAULT_MODE`).  :data:`REVERSE_COST` /
+:data:`FORWARD_COST` hold the measured ratios that budgets in simulated steps charge a
+value-and-gradient at (:class:`snakejax.search.problem.CostModel`;
+``experiments/gradient_vs_annealing.py`` re-measures the ratio on its own compiled programs).
 
 Kinks in the period: the tent basis interpolates the node values linearly in the phase
 t/T, so at each simulated step the torque has a kink in T wherever that step's phase crosses
@@ -46,8 +30,8 @@ T is exact between kinks but jumps by O(1) across them, and a period whose nodes
 sample times (e.g. T = 0.45 s at dt = 2 ms) sits exactly on one.  The weights enter the
 torque linearly and have no such kinks.
 
-Chaos: the rollouts are chaotic over the default 15-s, 3-cycle horizon (a finite-time
-Lyapunov exponent of ≈ 4–5 /s while marching), so these gradients are *exact* derivatives
+Chaos: the rollouts are chaotic over the default 15-s, 3-cycle horizon (finite-time Lyapunov
+exponents are measured by :mod:`snakejax.task.chaos`; see the README), so these gradients are *exact* derivatives
 of a function that is smooth only on a scale that shrinks like e^(−λT); over ≤ 0.5 s they
 match finite differences (``tests/test_gradients.py``), over the full horizon they are
 enormous and uninformative.  ``experiments/gradient_vs_annealing.py`` measures where the

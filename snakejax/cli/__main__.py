@@ -1,0 +1,7 @@
+"""``python -m snakejax.cli``: the ``snakejax`` command."""
+
+import sys
+
+from . import main
+
+sys.exit(main())
