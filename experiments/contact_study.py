@@ -24,9 +24,13 @@ bottom-corner springs: total stiffness 4k, critical damping 2√(4k m), i.e. ``c
 per contact point, and ``damping = ζ √(k m)``.  The friction spring uses the same constants
 (``tangential_stiffness = k``, ``tangential_damping = c``: ContactParams' defaults).
 
-Everything is vmapped: runs sharing a friction model and a dt are stacked into one batch and
-advanced in fixed chunks of ``simulate`` (``n_steps`` is static, dt is traced), so the whole
-study compiles a handful of functions.  Usage::
+Runs sharing a friction model and a dt are stacked into one batch and advanced in fixed
+chunks of :func:`snakejax.simulate` (``n_steps`` is static, dt is traced), so the whole study
+compiles a handful of functions.  A group is one native batch of the engine (state of batch
+shape (B,), torque program and dt per member); the members' contact constants and slopes
+are (B,) leaves of the :class:`~snakejax.System`, which broadcast against the engine's
+batch-last arrays, while the rest of the model stays a constant that the engine folds.
+Usage::
 
     python experiments/contact_study.py [--out results/contact_study] [--quick] [--x64]
 
@@ -57,6 +61,7 @@ import matplotlib
 
 matplotlib.use("Agg")
 
+import equinox as eqx  # noqa: E402
 import jax  # noqa: E402
 import jax.numpy as jnp  # noqa: E402
 import matplotlib.pyplot as plt  # noqa: E402
@@ -64,7 +69,9 @@ import matplotlib.ticker  # noqa: E402
 import numpy as np  # noqa: E402
 
 import snakejax as sj  # noqa: E402
+from snakejax.model.state import frames, stack_states  # noqa: E402
 from snakejax.physics.kinematics import forward_kinematics, point_positions  # noqa: E402
+from snakejax.physics.params import Params  # noqa: E402
 
 CSV_NAME = "contact_study.csv"
 FIGURES = ("rest_penetration.png", "dt_convergence.png", "incline_creep.png")
@@ -159,13 +166,16 @@ QUICK = Config(
 
 
 class Wave(sj.Policy):
-    """``tau_j(t) = amp · sin(ω t − lag_j)``; ``amp = 0`` gives the torque-free runs."""
+    """``tau_j(t) = amp · sin(ω t − lag_j)``; ``amp = 0`` gives the torque-free runs.
+
+    One worm: ``amp``, ``omega`` scalars, ``lag`` (nj,); a batch: ``amp``, ``omega`` (B,),
+    ``lag`` (nj, B)."""
 
     amp: jax.Array
     omega: jax.Array
     lag: jax.Array
 
-    def __call__(self, t, state, carry):
+    def __call__(self, t, state, kin, carry):
         return self.amp * jnp.sin(self.omega * t - self.lag), carry
 
 
@@ -210,11 +220,12 @@ def build(run: Run, dtype):
 
 
 def deepest(system, state):
-    """Deepest penetration over all contact points at this state (0 if none touch)."""
-    kin = forward_kinematics(system, state)
-    p = point_positions(system, kin).reshape(-1, 3)
-    d = jax.vmap(lambda x: -system.terrain.signed_distance(x))(p)
-    return jnp.maximum(jnp.max(d), 0.0)
+    """Deepest penetration over all contact points (0 if none touch), per candidate ``(*batch)``:
+    ``d = (h(x, y) − p_z) n_z``, the depth the contact law uses."""
+    prm = Params(system, len(state.batch_shape))
+    px, py, pz = point_positions(prm, forward_kinematics(system, state))  # (nb, P, *batch) each
+    h, n = prm.ground(px, py)
+    return jnp.maximum(jnp.max((h - pz) * n[2], axis=(0, 1)), 0.0)
 
 
 _CHUNK_FNS: dict = {}
@@ -223,19 +234,34 @@ _CHUNK_FNS: dict = {}
 SAMPLE_STRIDE = 25  # steps between COM samples: 25·dt divides 0.1 s for every dt of the grids
 
 
-def chunk_fn(n_steps: int):
-    """Batched: advance every member ``n_steps`` steps of its own dt."""
-    if n_steps not in _CHUNK_FNS:
+def with_physics(base, contact, slope):
+    """``base`` with the members' contact constants and slopes, leaves of shape (B,), put in."""
+    return eqx.tree_at(lambda s: (s.contact, s.terrain.slope), base, (contact, slope))
 
-        def one(system, state, policy, dt):
+
+def chunk_fn(n_steps: int, friction_model: str, dtype):
+    """Advance every member ``n_steps`` steps of its own dt, as one native batch (B,).
+
+    Only the leaves that differ between members — contact constants and slope, (B,) arrays
+    that broadcast against the engine's batch-last arrays — are arguments; the rest of the
+    model is a constant of the compiled program, which the engine folds at trace time.
+    (Not ``jax.vmap`` over members: under vmap the engine's materialisation barriers turn
+    into selects and XLA:CPU compiles the step for tens of minutes.)"""
+    key = (n_steps, friction_model, jnp.dtype(dtype).name)
+    if key not in _CHUNK_FNS:
+        base = sj.make_system(contact=sj.ContactParams(friction_model=friction_model), dtype=dtype)
+
+        def run(contact, slope, state, policy, dt):
+            system = with_physics(base, contact, slope)
             traj = sj.simulate(system, state, policy, dt, n_steps, stride=SAMPLE_STRIDE)
             f = traj.final
-            com, ke = sj.center_of_mass(system, f), sj.kinetic_energy(system, f)
-            x = jax.vmap(lambda st: sj.center_of_mass(system, st)[0])(traj.states)
-            return f, traj.blew_up, traj.blowup_time, traj.max_depth, com, deepest(system, f), ke, x
+            # COM and kinetic energy depend on masses and geometry only: the base model's.
+            com, ke = sj.center_of_mass(base, f), sj.kinetic_energy(base, f)
+            x = sj.center_of_mass(base, frames(traj.states))[0]  # records as a (B, T) batch -> (B, T)
+            return f, traj.blew_up, traj.blowup_time, traj.max_depth, com.T, deepest(system, f), ke, x
 
-        _CHUNK_FNS[n_steps] = jax.jit(jax.vmap(one))
-    return _CHUNK_FNS[n_steps]
+        _CHUNK_FNS[key] = jax.jit(run)
+    return _CHUNK_FNS[key]
 
 
 def run_group(runs: list[Run], dt: float, cfg: Config, dtype, pad_to: int = 0) -> list[dict]:
@@ -250,18 +276,23 @@ def run_group(runs: list[Run], dt: float, cfg: Config, dtype, pad_to: int = 0) -
     n_chunks = int(round(t_end / chunk_T))
     assert abs(n_chunks * chunk_T - t_end) < 1e-9, (t_end, dt)
     members = [build(r, dtype) for r in runs]
-    system, state, policy, dts = jax.tree_util.tree_map(lambda *x: jnp.stack(x), *members)
-    fn = chunk_fn(cfg.chunk)
+    last = lambda *x: jnp.stack(x, axis=-1)  # noqa: E731  (batch last)
+    contact = jax.tree_util.tree_map(last, *[m[0].contact for m in members])
+    slope = last(*[m[0].terrain.slope for m in members])
+    state = stack_states([m[1] for m in members])
+    policy, dts = jax.tree_util.tree_map(last, *[m[2:] for m in members])
+    fn = chunk_fn(cfg.chunk, runs[0].friction_model, dtype)
     B = len(runs)
-    com0 = np.asarray(jax.vmap(sj.center_of_mass)(system, state), dtype=float)
+    system = members[0][0]  # masses and geometry (COM, kinetic energy) are shared
+    com0 = np.asarray(sj.center_of_mass(system, state), dtype=float).T
     blew = np.zeros(B, bool)
     t_blow = np.full(B, np.inf)
     times, coms, depth_now, depth_max, blew_at = [0.0], [com0], [np.zeros(B)], [np.zeros(B)], [blew.copy()]
-    kes = [np.asarray(jax.vmap(sj.kinetic_energy)(system, state), dtype=float)]
+    kes = [np.asarray(sj.kinetic_energy(system, state), dtype=float)]
     run_max = np.zeros(B)
     xs = [com0[:, :1]]  # COM x every SAMPLE_STRIDE steps
     for i in range(n_chunks):
-        state, b, tb, md, com, dn, ke, x = fn(system, state, policy, dts)
+        state, b, tb, md, com, dn, ke, x = fn(contact, slope, state, policy, dts)
         xs.append(np.asarray(x, float))
         b, tb, md = np.asarray(b), np.asarray(tb, float), np.asarray(md, float)
         t_blow = np.where(~blew & b, tb, t_blow)

@@ -1,9 +1,11 @@
-"""Time :func:`snakejax.task.evaluate.evaluate` on a batch of random controllers, and score lee2009.
+"""Time :func:`snakejax.task.evaluate.evaluate` on a batch of random controllers.
 
     python experiments/evaluate_benchmark.py [--batch 256] [--chunk 16] [--dt 2e-3] [--x64]
 
 Prints one JSON object: the compile time of the chunk function (ahead-of-time
-``lower().compile()``), the wall time of a first and a second :func:`evaluate` call (each on
+``lower().compile()``, the very program :func:`~snakejax.task.evaluate.evaluate` runs: the
+chunk of :func:`~snakejax.task.evaluate.default_chunk`, fast math where the chunk is
+lane-safe), the wall time of a first and a second :func:`evaluate` call (each on
 a fresh random batch; the second reuses the compiled function), the per-worm-step cost and a
 summary of the scores.
 """
@@ -18,7 +20,7 @@ import time
 def main() -> None:
     p = argparse.ArgumentParser()
     p.add_argument("--batch", type=int, default=256)
-    p.add_argument("--chunk", type=int, default=None, help="default: snakejax.task.evaluate.default_chunk('soa', batch)")
+    p.add_argument("--chunk", type=int, default=None, help="default: snakejax.task.evaluate.default_chunk(batch)")
     p.add_argument("--dt", type=float, default=None, help="default: snakejax.task.evaluate.DEFAULT_DT")
     p.add_argument("--slope", type=float, default=0.0)
     p.add_argument("--x64", action="store_true")
@@ -30,21 +32,24 @@ def main() -> None:
         jax.config.update("jax_enable_x64", True)
     import jax.numpy as jnp
     import numpy as np
-    from snakejax.model.system import ContactParams
 
     from snakejax.control.controller import ControllerLayout
     from snakejax.model.spec import WormSpec
+    from snakejax.model.system import ContactParams
+    from snakejax.physics import algebra
     from snakejax.task.evaluate import DEFAULT_DT, compiled_evaluator, default_chunk, evaluate
     from snakejax.task.objective import ObjectiveConfig, horizon_steps
 
     dt = DEFAULT_DT if args.dt is None else args.dt
-    chunk = default_chunk("soa", args.batch) if args.chunk is None else args.chunk
+    n_dev = len(jax.devices())
+    chunk = default_chunk(args.batch, n_dev) if args.chunk is None else args.chunk
+    fast_math = algebra.fast_math_safe(chunk, n_dev)  # as evaluate decides
     layout = ControllerLayout()
     k1, k2 = jax.random.split(jax.random.PRNGKey(0))
     batches = [np.asarray(layout.sample(k, (args.batch,))) for k in (k1, k2)]
     n_steps = horizon_steps(ObjectiveConfig(), dt)
     f = jnp.result_type(float)
-    fn = compiled_evaluator(WormSpec(), layout, ObjectiveConfig(), n_steps, jnp.dtype(f).name, "soa")
+    fn = compiled_evaluator(WormSpec(), layout, ObjectiveConfig(), n_steps, jnp.dtype(f).name, fast_math)
     t0 = time.perf_counter()
     fn.lower(jnp.asarray(batches[0][:chunk], f), jnp.asarray(0.0, f), ContactParams(), jnp.asarray(dt, f)).compile()
     compile_s = time.perf_counter() - t0
@@ -62,6 +67,7 @@ def main() -> None:
             {
                 "batch": args.batch,
                 "chunk_size": chunk,
+                "fast_math": fast_math,
                 "dt": dt,
                 "n_steps": n_steps,
                 "dtype": str(out.score.dtype),

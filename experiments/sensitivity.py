@@ -15,10 +15,10 @@ re-measured under changes that should not matter physically:
   scale 1e-6 … 1e-2 (a 1e-6 nudge is far below any optimizer's resolution);
 * **dtype** — float64 instead of float32;
 * **lane** — the very same rollout (same controller, physics, dtype) at each of the 16
-  positions of one compiled, vmapped batch.  XLA's CPU code treats the positions of a batch
-  differently in the last bits (on the machine this was written on, positions 0–7 and 8–15
-  of a 16-batch of :func:`snakejax.evaluate` gave 0.781 and 0.418 for the same controller),
-  and the chaos amplifies that: this is the floor under every other comparison.
+  positions of one compiled batch.  The engine is elementwise per candidate, so every lane
+  must give the same bits (``lane_distinct`` = 1): a regression check.  (Before the base
+  solve was unrolled, a batched ``jnp.linalg.solve`` rounded lanes 8–15 of a 16-batch
+  differently — 0.781 against 0.418 for the same controller — and the chaos amplified it.)
 
 Besides the score, every variant's centre-of-mass advance a(t) is recorded on a 0.02-s grid
 (a second, plain march/pause rollout) so the study shows *where* results converge and
@@ -183,38 +183,49 @@ def scaled_contact(scale: float):
 
 @functools.lru_cache(maxsize=16)
 def _compiled(spec, layout, objective, n_steps, n_traj, stride, dtype, slope):
-    """jit(vmap) of (theta, contact, dt) → (Outcome, advance (T,), time (T,)) for one group."""
+    """jit of (theta (B, P), contact with (B,) leaves, dt (B,)) → (Outcome (B,), advance (B, T),
+    time (B, T)) for one group.
+
+    One native batch of the engine: the members differ in theta, dt and their contact
+    constants, (B,) leaves of the :class:`~snakejax.System` that broadcast against the
+    engine's batch-last arrays; the rest of the model is a constant of the compiled program,
+    which the engine folds at trace time.  (Not ``jax.vmap`` over members: under vmap the
+    engine's materialisation barriers turn into selects and compiling takes far longer.)"""
+    import equinox as eqx
     import jax
     import jax.numpy as jnp
 
-    from snakejax import MarchPause, Plane, center_of_mass, initial_state, make_system, rollout, simulate
+    import snakejax as sj
+    from snakejax.model.state import frames
 
     f = jnp.dtype(dtype)
+    base = sj.make_system(spec, terrain=sj.Plane(slope), dtype=f)
+    s0 = sj.initial_state(base)
+    c0 = sj.center_of_mass(base, s0)
+    up = jnp.stack(base.terrain.uphill(c0[0], c0[1]))
 
-    def one(theta, contact, dt):
-        system = make_system(spec, contact=contact, terrain=Plane(slope), dtype=f)
-        out = rollout(system, theta, dt, n_steps, layout=layout, config=objective)
-        s0 = initial_state(system)
-        gait = MarchPause(
-            controller=layout.unflatten(jnp.asarray(theta, f)), muscle_map=system.muscle_map, config=objective.gait
-        )
-        traj = simulate(system, s0, gait, dt, n_traj, stride)
-        c0 = center_of_mass(system, s0)
-        up = system.terrain.uphill(c0[0], c0[1])
-        adv = (jax.vmap(lambda s: center_of_mass(system, s))(traj.states) - c0) @ up
-        return out, adv, traj.states.time
+    def batch(theta, contact, dt):
+        system = eqx.tree_at(lambda s: s.contact, base, contact)
+        out = sj.rollout(system, theta, dt, n_steps, layout=layout, config=objective)
+        gait = sj.MarchPause(controller=layout.unflatten(theta), muscle_map=system.muscle_map, config=objective.gait)
+        traj = sj.simulate(system, sj.broadcast_state(s0, theta.shape[:1]), gait, dt, n_traj, stride)
+        # COM depends on masses and geometry only (the base model's); records as a (B, T) batch.
+        com = sj.center_of_mass(base, frames(traj.states))  # (3, B, T)
+        adv = jnp.tensordot(up, com - c0[:, None, None], axes=1)
+        return out, adv, traj.states.time.T
 
-    return jax.jit(jax.vmap(one))
+    return jax.jit(batch)
 
 
 def run_variants(runs, gaits, objective, base_dt, slope=0.0, chunk=16, log=print):
     """Score and record every run of :func:`plan` (in place: adds outcome fields, ``t`` and
     ``advance`` arrays).  Runs are grouped by (gait, dtype, step count): dt ≥ base dt share
     the base dt's step count (the extra steps after the window change nothing), finer dts get
-    their own.  A group runs through one compiled, vmapped function in chunks of ``chunk``
+    their own.  A group runs through one compiled batch function in chunks of ``chunk``
     (the group with the lane copies) or of its size; the compiled function is shared by the
-    gaits, and since each gait has batches of its own, a gait's numbers do not depend on
-    which other gaits are studied (they do depend on the batch layout: the *lane* family)."""
+    gaits, and each gait has batches of its own.  The engine is elementwise per candidate,
+    so a gait's numbers depend neither on the other gaits studied nor on the batch layout
+    (the *lane* family checks the latter)."""
     import jax
     import jax.numpy as jnp
 

@@ -14,7 +14,8 @@ to keep a sweep affordable; the original used 3) at dt = 2 ms, float32.
 Batching.  Cooling and neighbour scale are traced leaves of
 :class:`~snakejax.search.anneal.AnnealConfig` and the seed is a key, so points that differ only in
 those run as one ``jax.vmap(anneal_scan)`` over configs, ``--vmap-width`` at a time (the
-candidates of all of them form one batched rollout per iteration).  Population, N tents and
+candidates of all of them form one native batch of the engine, (width, population), per
+iteration).  Population, N tents and
 the gait timing change shapes or the compiled program: each combination is a separate
 *group*, compiled once.
 
@@ -145,19 +146,30 @@ def compiled_group(spec, layout, objective, n_steps, population, iterations, dt,
     import jax
     import jax.numpy as jnp
 
-    from snakejax import ContactParams, anneal
-    from snakejax.task.evaluate import evaluate_one
+    from snakejax import ContactParams, Plane, anneal, make_system, rollout
 
     f = jnp.float32
     lo, hi = (jnp.asarray(b, f) for b in layout.bounds())
     inner = {"restart": anneal.RestartAnnealing, "metropolis": anneal.MetropolisAnnealing}[strategy_name](lo, hi)
     strategy = reevaluating(inner, iterations)
     contact = jax.tree_util.tree_map(lambda x: x.astype(f) if hasattr(x, "dtype") else x, ContactParams())
-    one = functools.partial(evaluate_one, spec=spec, layout=layout, config=objective, n_steps=n_steps, dtype=f)
+    system = make_system(spec, contact=contact, terrain=Plane(slope), dtype=f)
 
-    def evaluate_fn(pop):
-        out = jax.vmap(one, in_axes=(0, None, None, None))(pop, jnp.asarray(slope, f), contact, jnp.asarray(dt, f))
+    def score(pop):
+        out = rollout(system, pop, jnp.asarray(dt, f), n_steps, layout=layout, config=objective)
         return out.score, out.valid
+
+    # The candidates of all W points of a vmapped call form one native batch (W, population)
+    # of the engine: under a plain vmap its materialisation barriers would turn into selects
+    # (far slower to compile), so the batching rule calls the batched rollout directly.
+    @jax.custom_batching.custom_vmap
+    def evaluate_fn(pop):
+        return score(pop)
+
+    @evaluate_fn.def_vmap
+    def _evaluate_batched(axis_size, in_batched, pop):
+        (batched,) = in_batched
+        return score(pop), (batched, batched)
 
     def point(config, key):
         return anneal.anneal_scan(strategy, config, evaluate_fn, key, iterations + 1)

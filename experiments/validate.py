@@ -24,6 +24,7 @@ import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
 
 import snakejax as sj  # noqa: E402
+from snakejax.model.state import frames  # noqa: E402
 
 F64 = jnp.float64
 
@@ -32,8 +33,9 @@ def zeros(nj):
     return lambda t: jnp.zeros(nj)
 
 
-def at(traj, k):
-    return jax.tree_util.tree_map(lambda x: x[k], traj.states)
+def over_time(traj):
+    """The recorded states of a one-worm run as one State whose batch axis is time (T,)."""
+    return frames(traj.states)
 
 
 def free_fall(rows):
@@ -59,13 +61,11 @@ def conservation(rows, quick):
         dt = sj.DEFAULT_DT
         n = int(round(T / dt))
         tr = sj.simulate(system, s0, zeros(9), dt, n, stride=n // 50, method=method)
-        dl = dh = de = 0.0
-        for k in range(50):
-            st = at(tr, k)
-            L, H = sj.momentum(system, st)
-            dl = max(dl, float(jnp.linalg.norm(L - L0) / jnp.linalg.norm(L0)))
-            dh = max(dh, float(jnp.linalg.norm(H - H0) / jnp.linalg.norm(H0)))
-            de = max(de, abs(float(sj.total_energy(system, st)) - E0) / E0)
+        # the 50 records as one (T,) batch, in one compiled call
+        L, H, E = jax.jit(lambda st: (*sj.momentum(system, st), sj.total_energy(system, st)))(over_time(tr))
+        dl = float(jnp.max(jnp.linalg.norm(L - L0[:, None], axis=0)) / jnp.linalg.norm(L0))
+        dh = float(jnp.max(jnp.linalg.norm(H - H0[:, None], axis=0)) / jnp.linalg.norm(H0))
+        de = float(jnp.max(jnp.abs(E - E0)) / E0)
         rows.append((f"free chain, no gravity, {T:g} s, {method}, dt = {dt * 1e3:g} ms: max rel. linear momentum error", f"{dl:.2e}", "< 1e-6 (rk4)"))
         rows.append((f"  … angular momentum error ({method})", f"{dh:.2e}", "< 1e-6 (rk4)"))
         rows.append((f"  … energy drift ({method})", f"{de:.2e}", "< 1e-3"))

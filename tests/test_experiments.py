@@ -54,7 +54,7 @@ def test_slopes_quick_trains_robust_controller_and_writes_table(tmp_path):
     stdout = _run("slopes.py", "--out", str(out), "--train-robust", "--controller", "lee2009")
     assert "speed along the slope" in stdout
     best = out / "robust" / "best_controller.json"
-    assert best.is_file() and json.loads(best.read_text())["format"] == "snakejax.control.controller"
+    assert best.is_file() and json.loads(best.read_text())["format"] == "snakejax.controller"
     cfg = json.loads((out / "robust" / "config.json").read_text())
     assert cfg["slope"] == 0.0 and cfg["extra_slopes"] == [0.1, 0.2]
     _png(out / "advance_vs_slope.png")
@@ -93,7 +93,7 @@ def test_sensitivity_quick_writes_tables_and_flags(tmp_path):
     assert nom_div and all(_num(r["abs_diff"]) == 0.0 for r in nom_div)
     summ = _rows(out / "sensitivity_summary.csv")
     assert len(summ) == 1 and summ[0]["gait"] == "lee2009" and summ[0]["exploit"] in ("0", "1")
-    assert 1 <= int(summ[0]["lane_distinct"]) <= 16
+    assert int(summ[0]["lane_distinct"]) == 1  # the engine is elementwise: every lane gives the same bits
     assert _num(summ[0]["lane_min"]) <= _num(summ[0]["nominal_score"]) <= _num(summ[0]["lane_max"])
     assert math.isclose(_num(summ[0]["nominal_score"]), _num(nominal["score"]))
 

@@ -1,7 +1,7 @@
-"""experiments/gradient_vs_annealing.py: the quick mode runs the whole pipeline and writes every
-output.  The default test runs a smaller smoke variant (a 3-segment worm, four methods, no
-tuning); the
-slow one runs ``--quick`` as documented (the full worm, every method)."""
+"""experiments/gradient_vs_annealing.py (the entry of experiments/gva/): the quick mode runs the
+whole pipeline and writes every output, each table with its provenance.  The default tests
+check the method table and run a smaller smoke variant (a 3-segment worm, four methods, no
+tuning); the slow one runs ``--quick`` as documented (the full worm, every method)."""
 
 from __future__ import annotations
 
@@ -10,6 +10,7 @@ import json
 import math
 import os
 import pathlib
+import re
 import subprocess
 import sys
 import time
@@ -18,6 +19,7 @@ import pytest
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 SCRIPT = ROOT / "experiments" / "gradient_vs_annealing.py"
+sys.path.insert(0, str(ROOT / "experiments"))  # gva, as the script imports it
 PNG = b"\x89PNG\r\n\x1a\n"
 FIGURES = [
     "learning_curves_steps.png",
@@ -48,6 +50,12 @@ def _check_outputs(out, n_methods):
     assert len(rows) == n_methods
     res = json.loads((out / "results.json").read_text())
     assert not res["errors"]
+    prov = res["provenance"]  # every table says where it came from
+    assert re.fullmatch(r"[0-9a-f]{40}|unknown", prov["commit"]) and prov["dirty"] in (True, False, None)
+    assert "one engine" in prov["engine"]
+    assert all(r["commit"] == prov["commit"] and r["engine"] == prov["engine"] for r in rows)
+    md = (out / "results.md").read_text()
+    assert prov["commit"] in md and "one engine" in md and md.count("\n| ") == n_methods + 1
     assert res["gradient_factor"] > 1.0
     for r in rows:
         for k in ("median", "iqm", "iqm_ci_low", "iqm_ci_high", "budget_steps"):
@@ -69,6 +77,23 @@ def _check_outputs(out, n_methods):
     return rows, res
 
 
+def test_method_table_runs_the_library_methods():
+    from gva.methods import FAMILIES, build_methods, table
+    from gva.settings import Settings
+
+    from snakejax.search.optimize import METHODS
+
+    rows = table(evosax=True)
+    assert len({m.name for m in rows}) == len(rows) == 19
+    for m in rows:
+        assert m.library in METHODS and m.family in FAMILIES, m.name
+        assert len(m.grid) == 3 and len({json.dumps(c, sort_keys=True) for c in m.grid}) == 3, m.name
+    picked = build_methods(Settings(methods=("optimistix-bfgs", "anneal-restart"), allowance=2))
+    assert [m.name for m in picked] == ["anneal-restart", "optimistix-bfgs"] and all(len(m.grid) == 2 for m in picked)
+    with pytest.raises(SystemExit, match="unknown --methods"):
+        build_methods(Settings(methods=("no-such-method",)))
+
+
 def test_smoke_small_worm_writes_every_output(tmp_path):
     methods = "anneal-restart,optimistix-bfgs,jaxopt-lbfgsb,hybrid-anneal-bfgs"
     _run(tmp_path, "--segments", "3", "--allowance", "1", "--methods", methods)
@@ -79,7 +104,9 @@ def test_smoke_small_worm_writes_every_output(tmp_path):
 
 @pytest.mark.slow
 def test_quick_mode_writes_every_output(tmp_path):
-    _run(tmp_path)
+    # The full worm's compiles dominate (ledger programs, their batch-1 variants for the single
+    # tuning seed, diagnostics): ≈ 14 min alone on 2 cores, 21 min with other jobs on them.
+    _run(tmp_path, timeout=2400)
     from snakejax.search.optimize import evosax_available
 
     rows, _ = _check_outputs(tmp_path, 19 if evosax_available() else 17)

@@ -34,7 +34,6 @@ import numpy as np
 import pytest
 
 import snakejax as sj
-from snakejax.physics import spatial
 from snakejax.model.mjcf import worm_mjcf
 
 mujoco = pytest.importorskip("mujoco")
@@ -60,6 +59,55 @@ SPECS = {
 }
 
 
+# --------------------------------------------------------------------------- rotations (numpy)
+# Written out here rather than taken from snakejax, so the comparison shares no code with it.
+
+
+def quat_to_matrix(q) -> np.ndarray:
+    """Rotation matrix of a unit quaternion (w, x, y, z), or a stack of them (..., 4) -> (..., 3, 3)."""
+    w, x, y, z = np.moveaxis(np.asarray(q, float), -1, 0)
+    R = [
+        [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
+        [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
+        [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
+    ]
+    return np.moveaxis(np.asarray(R), (0, 1), (-2, -1))
+
+
+def quat_mul(a, b) -> np.ndarray:
+    """Hamilton product a ⊗ b."""
+    aw, av, bw, bv = a[0], np.asarray(a[1:]), b[0], np.asarray(b[1:])
+    return np.r_[aw * bw - av @ bv, aw * bv + bw * av + np.cross(av, bv)]
+
+
+def quat_exp(phi) -> np.ndarray:
+    """Unit quaternion of the rotation vector phi (rad)."""
+    phi = np.asarray(phi, float)
+    th = np.linalg.norm(phi)
+    if th < 1e-12:
+        return np.r_[1.0, 0.5 * phi]
+    return np.r_[np.cos(th / 2), np.sin(th / 2) * phi / th]
+
+
+def axis_angle_matrix(axis, angle) -> np.ndarray:
+    """Rodrigues: the active right-handed rotation by ``angle`` about the unit ``axis``."""
+    u = np.asarray(axis, float) / np.linalg.norm(axis)
+    K = np.array([[0.0, -u[2], u[1]], [u[2], 0.0, -u[0]], [-u[1], u[0], 0.0]])
+    return np.eye(3) + np.sin(angle) * K + (1 - np.cos(angle)) * K @ K
+
+
+def test_rotation_helpers():
+    """The helpers above agree with each other (so a wrong helper cannot hide a mismatch)."""
+    u = np.array([0.3, 0.8, -0.5])
+    u /= np.linalg.norm(u)
+    q = quat_exp(0.7 * u)
+    np.testing.assert_allclose(quat_to_matrix(q), axis_angle_matrix(u, 0.7), atol=1e-14)
+    p = random_quat(3)
+    np.testing.assert_allclose(quat_to_matrix(quat_mul(p, q)), quat_to_matrix(p) @ quat_to_matrix(q), atol=1e-14)
+    np.testing.assert_allclose(quat_to_matrix(np.stack([p, q]))[1], quat_to_matrix(q), atol=0)
+    np.testing.assert_allclose(quat_to_matrix(p) @ quat_to_matrix(p).T, np.eye(3), atol=1e-14)
+
+
 # --------------------------------------------------------------------------- MuJoCo model
 
 
@@ -74,7 +122,7 @@ def run_mujoco(spec, state0, torques, dt, stride):
     assert model.nq == 7 + spec.n_joints and model.nv == 6 + spec.n_joints and model.nu == spec.n_joints
 
     data = mujoco.MjData(model)
-    R0 = np.asarray(spatial.quat_to_matrix(state0.quat))
+    R0 = quat_to_matrix(np.asarray(state0.quat))
     vel = np.asarray(state0.vel)
     data.qpos[:3] = np.asarray(state0.pos)
     data.qpos[3:7] = np.asarray(state0.quat)
@@ -124,11 +172,14 @@ def random_quat(seed: int) -> np.ndarray:
 
 
 def run_snakejax(system, state0, torques):
-    fn = jax.jit(lambda s, st, tau: sj.simulate(s, st, tau, DT, N_STEPS, stride=STRIDE, method="rk4"))
+    # The system is closed over, not passed: its constants then fold at trace time (the
+    # engine's zero and one entries vanish), which makes the RK4 program about twice as fast
+    # to compile and ten times as fast to run as with the model's leaves traced.
+    fn = jax.jit(lambda st, tau: sj.simulate(system, st, tau, DT, N_STEPS, stride=STRIDE, method="rk4"))
     # The unrolled RK4 × articulated-body graph is large; XLA's backend optimisation only
     # slows its compilation down here (run time is a couple of seconds either way).
-    compiled = fn.lower(system, state0, torques).compile(compiler_options={"xla_backend_optimization_level": 0})
-    return compiled(system, state0, torques)
+    compiled = fn.lower(state0, torques).compile(compiler_options={"xla_backend_optimization_level": 0})
+    return compiled(state0, torques)
 
 
 def _setup(name: str, seed: int):
@@ -150,7 +201,8 @@ def test_matches_mujoco_in_free_flight(name, seed):
     t_sj = time.perf_counter() - t0
     ref = run_mujoco(spec, state0, tau, DT, STRIDE)
 
-    s = traj.states
+    s = traj.states  # one worm, batch (): recorded leaves (T, ...)
+    assert s.pos.shape == (N_STEPS // STRIDE, 3) and s.q.shape == (N_STEPS // STRIDE, spec.n_joints)
     assert not bool(traj.blew_up)
     assert float(traj.max_depth) == 0.0, "the worm touched the ground: not free flight"
     # The penalty joint limit (snakejax only) must never engage: stay well inside it.
@@ -161,7 +213,7 @@ def test_matches_mujoco_in_free_flight(name, seed):
     np.testing.assert_allclose(np.asarray(s.time), ref["time"], atol=1e-9)
 
     quat = np.asarray(s.quat)
-    R_sj = np.asarray(jax.vmap(spatial.quat_to_matrix)(s.quat))
+    R_sj = quat_to_matrix(quat)  # (T, 3, 3)
     R_w = np.einsum("tij,tj->ti", R_sj, np.asarray(s.vel)[:, 3:])
     errs = {
         "pos": np.abs(np.asarray(s.pos) - ref["pos"]).max(),
@@ -193,7 +245,7 @@ def test_mujoco_conventions():
     h = 1e-6
     mujoco.mj_integratePos(model, qpos, np.r_[v, w], h)
     np.testing.assert_allclose((qpos[:3] - [1.0, 2.0, 3.0]) / h, v, rtol=1e-9)  # world-frame linear
-    expected = np.asarray(spatial.quat_mul(jnp.asarray(quat), spatial.quat_exp(jnp.asarray(h * w))))
+    expected = quat_mul(quat, quat_exp(h * w))
     np.testing.assert_allclose(qpos[3:], expected, atol=1e-12)  # body-frame angular: q ⊗ exp(hω)
 
     # Hinge about +y, positive angle: the child pitches nose-down (its +x axis gains −z), as in
@@ -208,7 +260,7 @@ def test_mujoco_conventions():
     data.qpos[0] = 0.3
     mujoco.mj_kinematics(model, data)
     R = data.xmat[2].reshape(3, 3)
-    E = np.asarray(spatial.axis_angle_matrix(jnp.array([0.0, 1.0, 0.0]), 0.3))
+    E = axis_angle_matrix([0.0, 1.0, 0.0], 0.3)
     np.testing.assert_allclose(R, E, atol=1e-12)
     assert R[2, 0] < 0
     rp, rc = np.array([0.5, 0.0, 0.2]), np.array([-0.5, 0.0, 0.2])

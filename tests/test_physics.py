@@ -1,4 +1,9 @@
-"""Analytic and invariant checks of the simulator core (issue 2, tests 1, 2, 4, 5, 6)."""
+"""Analytic and invariant checks of the simulator core (issue 2, tests 1, 2, 4, 5, 6).
+
+A single worm is batch shape ``()``: state leaves ``(3,)``, ``(nj,)``…; recorded
+``Trajectory.states`` leaves ``(T, 3)``, ``(T, nj)``….  Runs that differ only in dt are one
+batch with a per-candidate dt (one compiled program); the candidate axis is last.
+"""
 
 import jax
 import jax.numpy as jnp
@@ -6,17 +11,26 @@ import numpy as np
 import pytest
 
 import snakejax as sj
+from snakejax.model.state import frames, stack_states
 
 F64 = jnp.float64
-ZERO9 = staticmethod(lambda t: jnp.zeros(9))
 
 
 def _zeros(nj):
     return lambda t: jnp.zeros(nj)
 
 
-def _state_at(traj, k):
-    return jax.tree_util.tree_map(lambda x: x[k], traj.states)
+def _state_at(traj, k, lane=None):
+    """Record ``k`` of a trajectory (of candidate ``lane`` of a batch (B,))."""
+    if lane is None:
+        return jax.tree_util.tree_map(lambda x: x[k], traj.states)
+    return jax.tree_util.tree_map(lambda x: x[k, ..., lane], traj.states)
+
+
+def _rk4_compiled(fn, *args):
+    """``jit(fn)`` compiled without XLA's backend optimisation: the RK4 graph (four kinematics
+    and articulated-body passes a step) then compiles markedly faster and runs about as fast."""
+    return jax.jit(fn).lower(*args).compile(compiler_options={"xla_backend_optimization_level": 0})(*args)
 
 
 def test_free_fall_matches_parabola_to_first_order():
@@ -24,20 +38,28 @@ def test_free_fall_matches_parabola_to_first_order():
     system = sj.make_system(dtype=F64)
     s0 = sj.initial_state(system, clearance=50.0)
     g, T = 9.81, 1.0
+    dts = np.array([2e-3, 1e-3])
+    # One batch, one dt per candidate: after 500 steps candidate 0 is at t = 1 s, after 1000 candidate 1.
+    traj = sj.simulate(system, sj.broadcast_state(s0, (2,)), _zeros(9), dts, 1000, stride=500)
+    assert traj.states.pos.shape == (2, 3, 2) and traj.states.q.shape == (2, 9, 2)
     errs = []
-    for dt in (2e-3, 1e-3):
-        n = int(round(T / dt))
-        traj = sj.simulate(system, s0, _zeros(9), dt, n, stride=n)
-        z = float(traj.final.pos[2])
+    for lane, (k, t) in enumerate(((0, T), (1, T))):
+        st = _state_at(traj, k, lane)
+        assert float(st.time) == pytest.approx(t, abs=1e-12)
+        z = float(st.pos[2])
         exact = float(s0.pos[2]) - 0.5 * g * T**2
         errs.append(abs(z - exact))
-        assert errs[-1] == pytest.approx(0.5 * g * T * dt, rel=1e-6)
+        assert errs[-1] == pytest.approx(0.5 * g * T * dts[lane], rel=1e-6)
         # The body falls rigidly: no rotation, no joint motion, no drift.
-        np.testing.assert_allclose(traj.final.q, 0.0, atol=1e-12)
-        np.testing.assert_allclose(traj.final.pos[:2], s0.pos[:2], atol=1e-12)
+        np.testing.assert_allclose(st.q, 0.0, atol=1e-12)
+        np.testing.assert_allclose(st.pos[:2], s0.pos[:2], atol=1e-12)
+        np.testing.assert_allclose(st.quat, s0.quat, atol=1e-12)
     assert errs[0] / errs[1] == pytest.approx(2.0, rel=1e-3)
+    # Candidate 0 after 1000 steps (t = 2 s): still the discrete parabola.
+    z2 = float(traj.final.pos[2, 0])
+    assert abs(z2 - (float(s0.pos[2]) - 0.5 * g * 4.0)) == pytest.approx(0.5 * g * 2.0 * 2e-3, rel=1e-6)
     # RK4 integrates the parabola exactly.
-    traj = sj.simulate(system, s0, _zeros(9), 1e-2, 100, stride=100, method="rk4")
+    traj = _rk4_compiled(lambda s: sj.simulate(system, s, _zeros(9), 1e-2, 100, stride=100, method="rk4"), s0)
     assert float(traj.final.pos[2]) == pytest.approx(float(s0.pos[2]) - 0.5 * g, abs=1e-9)
 
 
@@ -50,33 +72,61 @@ def free_chain():
     return system, s0
 
 
-def test_momentum_conserved_without_gravity_or_contact(free_chain):
-    """Exact dynamics conserve world linear and angular momentum (RK4 at dt = 1 ms, 2 s)."""
+@pytest.fixture(scope="module")
+def free_chain_rk4(free_chain):
+    """RK4 from the free chain's state, candidate 0 at dt = 1 ms (5 s), candidate 1 at the
+    default dt (10 s), 5000 steps recorded every 250."""
     system, s0 = free_chain
-    traj = sj.simulate(system, s0, _zeros(9), 1e-3, 2000, stride=100, method="rk4")
+    dts = jnp.array([1e-3, sj.DEFAULT_DT])
+    return _rk4_compiled(
+        lambda s, dt: sj.simulate(system, s, _zeros(9), dt, 5000, stride=250, method="rk4"),
+        sj.broadcast_state(s0, (2,)),
+        dts,
+    )
+
+
+def test_momentum_conserved_without_gravity_or_contact(free_chain, free_chain_rk4):
+    """Exact dynamics conserve world linear and angular momentum (RK4 at dt = 1 ms, 5 s)."""
+    system, s0 = free_chain
+    traj = free_chain_rk4
     L0, H0 = sj.momentum(system, s0)
-    for k in range(traj.states.time.shape[0]):
-        L, H = sj.momentum(system, _state_at(traj, k))
-        assert float(jnp.linalg.norm(L - L0) / jnp.linalg.norm(L0)) < 1e-6
-        assert float(jnp.linalg.norm(H - H0) / jnp.linalg.norm(H0)) < 1e-6
-    assert np.abs(np.asarray(traj.states.qd)).max() > 0.5  # the joints really moved
+    assert L0.shape == H0.shape == (3,)
+    assert traj.states.time.shape == (20, 2)
+    np.testing.assert_allclose(traj.states.time[:, 0], 0.25 * np.arange(1, 21), rtol=1e-12)
+    # Every record of candidate 0 at once: a State whose batch axis is time, (20,).
+    rec = frames(jax.tree_util.tree_map(lambda x: x[..., 0], traj.states))
+    L, H = sj.momentum(system, rec)
+    assert L.shape == H.shape == (3, 20)
+    for got, ref in ((L, L0), (H, H0)):
+        err = np.linalg.norm(np.asarray(got) - np.asarray(ref)[:, None], axis=0) / float(jnp.linalg.norm(ref))
+        assert np.all(err < 1e-6)
+    # One record against the single-state call.
+    L5, H5 = sj.momentum(system, _state_at(traj, 5, 0))
+    np.testing.assert_allclose(L5, L[:, 5], rtol=1e-12, atol=1e-14)
+    np.testing.assert_allclose(H5, H[:, 5], rtol=1e-12, atol=1e-14)
+    assert np.abs(np.asarray(traj.states.qd[:, :, 0])).max() > 0.5  # the joints really moved
 
 
-def test_energy_drift_over_ten_seconds(free_chain):
+def test_energy_drift_over_ten_seconds(free_chain, free_chain_rk4):
     """RK4 at the default dt keeps energy to < 1e-3 over 10 s; semi-implicit Euler's energy
     error is first order in dt (halving dt halves it)."""
     system, s0 = free_chain
     dt = sj.DEFAULT_DT
-    n = int(round(10.0 / dt))
     E0 = float(sj.total_energy(system, s0))
-    traj = sj.simulate(system, s0, _zeros(9), dt, n, stride=n // 20, method="rk4")
-    drift = max(abs(float(sj.total_energy(system, _state_at(traj, k))) - E0) / E0 for k in range(20))
+    traj = free_chain_rk4
+    assert float(traj.final.time[1]) == pytest.approx(10.0, abs=1e-9)
+    E = sj.total_energy(system, frames(traj.states))  # batch (2, 20): candidates, records
+    assert E.shape == (2, 20)
+    drift = float(np.max(np.abs(np.asarray(E[1]) - E0))) / E0
     assert drift < 1e-3
-    errs = []
-    for h in (dt, dt / 2):
-        m = int(round(2.0 / h))
-        tr = sj.simulate(system, s0, _zeros(9), h, m, stride=m)
-        errs.append(abs(float(sj.total_energy(system, tr.final)) - E0) / E0)
+    assert float(np.max(np.abs(np.asarray(E[0]) - E0))) / E0 < drift  # smaller at the smaller dt
+    # Semi-implicit Euler at dt and dt/2 over 2 s: one batch; record 0 of candidate 0 (1000
+    # steps of dt) and record 1 of candidate 1 (2000 steps of dt/2) are both at t = 2 s.
+    tr = sj.simulate(system, sj.broadcast_state(s0, (2,)), _zeros(9), np.array([dt, dt / 2]), 2000, stride=1000)
+    ends = [_state_at(tr, 0, 0), _state_at(tr, 1, 1)]
+    both = stack_states(ends)
+    np.testing.assert_allclose(both.time, 2.0, atol=1e-9)
+    errs = list(np.abs(np.asarray(sj.total_energy(system, both)) - E0) / E0)
     assert errs[0] < 2e-2
     assert 1.5 < errs[0] / errs[1] < 2.7
 

@@ -12,8 +12,16 @@ F64 = jnp.float64
 PHASE = jnp.arange(9) * 0.8
 
 
-def wave(amplitude):
-    return lambda t: amplitude * jnp.sin(2 * jnp.pi * t / 0.7 - PHASE)
+# vmap turns the engine's materialisation barriers (a ``lax.cond`` each) into selects, which
+# makes a vmapped program of the default worm compile for minutes; the vmap tests use this
+# small worm (a vmap of the engine is for flexibility: a native batch is the fast path).
+SMALL = sj.WormSpec(n_segments=3, n_muscles=2)
+
+
+def wave(amplitude, phase=PHASE):
+    """Travelling-wave torques ``t (*batch) -> (nj, *batch)`` (amplitude scalar or (*batch))."""
+    phase = jnp.reshape(phase, jnp.shape(phase) + (1,) * jnp.ndim(amplitude))
+    return lambda t: amplitude * jnp.sin(2 * jnp.pi * t / 0.7 - phase)
 
 
 def test_spec_validation_and_variants():
@@ -88,32 +96,67 @@ def test_blow_up_is_detected_and_frozen():
 
 
 def _final_x(system, s0, amplitude, n=100, dt=2e-3):
-    traj = sj.simulate(system, s0, wave(amplitude), dt, n, stride=n)
+    traj = sj.simulate(system, s0, wave(amplitude, PHASE[: system.spec.n_joints]), dt, n, stride=n)
     return sj.center_of_mass(system, traj.final)[0]
 
 
 def test_vmap_over_programs_states_and_parameters_matches_loop():
-    system = sj.make_system(dtype=F64)
-    s0 = sj.initial_state(system)
-    amps = jnp.array([0.0, 10.0, 25.0])
-    batched = jax.jit(jax.vmap(lambda a: _final_x(system, s0, a)))(amps)
-    for a, b in zip(amps, batched, strict=True):
-        assert float(_final_x(system, s0, a)) == pytest.approx(float(b), abs=1e-12)
-    # Over model / terrain parameters: a stack of systems with different slope and stiffness.
+    system = sj.make_system(SMALL, dtype=F64)
+    # Over programs and initial states (batch () inside the vmap) against a loop of single runs.
+    amps = jnp.array([20.0, 20.0, 0.0, 10.0])
+    states = jax.vmap(lambda x: sj.initial_state(system, x=x))(jnp.array([0.0, 3.0, 0.0, 1.0]))
+    assert states.pos.shape == (4, 3)  # vmap stacks on axis 0
+    batched = jax.jit(jax.vmap(lambda s, a: _final_x(system, s, a)))(states, amps)
+    single = jax.jit(lambda s, a: _final_x(system, s, a))
+    for i in range(4):
+        s_i = jax.tree_util.tree_map(lambda x, i=i: x[i], states)
+        assert s_i.batch_shape == ()
+        assert float(single(s_i, amps[i])) == pytest.approx(float(batched[i]), abs=1e-12)
+    assert float(batched[1] - batched[0]) == pytest.approx(3.0, abs=1e-9)  # flat ground: translation invariant
+    assert abs(float(batched[3] - 1.0 - batched[2])) > 1e-4  # the program matters
+    # Over model / terrain parameters: a stack of systems with different slope and stiffness,
+    # against the same model built with constants (folded at trace time).
     systems = jax.vmap(
-        lambda s, k: sj.make_system(terrain=sj.Plane(s), contact=sj.ContactParams(stiffness=k), dtype=F64)
+        lambda s, k: sj.make_system(SMALL, terrain=sj.Plane(s), contact=sj.ContactParams(stiffness=k), dtype=F64)
     )(jnp.array([0.0, 0.2]), jnp.array([1e4, 2e4]))
     out = jax.jit(jax.vmap(lambda sy: _final_x(sy, sj.initial_state(sy), 20.0)))(systems)
-    single = _final_x(
-        sj.make_system(terrain=sj.Plane(0.2), contact=sj.ContactParams(stiffness=2e4), dtype=F64),
-        sj.initial_state(sj.make_system(terrain=sj.Plane(0.2), dtype=F64)),
-        20.0,
-    )
-    assert float(out[1]) == pytest.approx(float(single), abs=1e-9)
-    # Over initial states.
-    states = jax.vmap(lambda x: sj.initial_state(system, x=x))(jnp.array([0.0, 3.0]))
-    xs = jax.jit(jax.vmap(lambda s: _final_x(system, s, 20.0)))(states)
-    assert float(xs[1] - xs[0]) == pytest.approx(3.0, abs=1e-9)
+    sloped = sj.make_system(SMALL, terrain=sj.Plane(0.2), contact=sj.ContactParams(stiffness=2e4), dtype=F64)
+    ref = jax.jit(lambda: _final_x(sloped, sj.initial_state(sloped), 20.0))()
+    assert float(out[1]) == pytest.approx(float(ref), abs=1e-9)
+    assert abs(float(out[1] - out[0])) > 1e-3  # the slope matters
+
+
+def test_native_batch_equals_vmap_over_single_candidates():
+    """A batch (B,) in one elementwise program (state, program and dt per candidate, batch
+    last) equals ``vmap`` of the single-worm (batch ()) simulation over the same candidates."""
+    system = sj.make_system(SMALL, terrain=sj.Plane(0.1), dtype=F64)
+    nj, B, n = SMALL.n_joints, 3, 100
+    phase = PHASE[:nj]
+    rng = np.random.default_rng(3)
+    q = rng.uniform(-0.6, 0.6, (nj, B))
+    states = sj.initial_state(system, q=q, batch_shape=(B,))
+    assert states.q.shape == (nj, B) and states.anchor.shape == (3, 3, 8, B)
+    amps = jnp.array([0.0, 10.0, 25.0])
+    dts = jnp.array([2e-3, 1.5e-3, 1e-3])
+    native = jax.jit(lambda s, dt: sj.simulate(system, s, wave(amps, phase), dt, n, stride=10))(states, dts)
+    assert native.final.batch_shape == (B,) and native.states.q.shape == (10, nj, B)
+
+    def one(s, a, dt):
+        assert s.batch_shape == ()
+        return sj.simulate(system, s, wave(a, phase), dt, n, stride=10)
+
+    # State leaves carry the batch last: vmap over axis -1 in and out (the records' too).
+    vmapped = jax.jit(jax.vmap(one, in_axes=(-1, 0, 0), out_axes=-1))(states, amps, dts)
+    for name in ("pos", "quat", "vel", "q", "qd", "anchor", "time"):
+        for a, b in ((native.final, vmapped.final), (native.states, vmapped.states)):
+            x, y = np.asarray(getattr(a, name)), np.asarray(getattr(b, name))
+            assert x.shape == y.shape, name
+            np.testing.assert_allclose(x, y, rtol=1e-12, atol=1e-12, err_msg=name)
+    np.testing.assert_allclose(native.max_depth, vmapped.max_depth, rtol=1e-12)
+    assert float(np.min(native.max_depth)) > 0  # on the ground
+    np.testing.assert_array_equal(native.blew_up, vmapped.blew_up)
+    np.testing.assert_allclose(native.final.time, n * np.asarray(dts), rtol=1e-12)
+    assert np.ptp(np.asarray(native.final.pos[0])) > 1e-3  # the candidates really differ
 
 
 def test_float32_runs_and_agrees_with_float64():
@@ -125,17 +168,23 @@ def test_float32_runs_and_agrees_with_float64():
     assert float(x32) == pytest.approx(float(x64), abs=1e-3)
 
 
+# Reverse mode through the unrolled engine compiles slowly for the default worm (about 3x the
+# forward program); the gradient checks run the same code on a 5-segment worm.
+GRAD_SPEC = sj.WormSpec(n_segments=5, n_muscles=2)
+
+
 def test_gradient_matches_central_differences_in_air():
     """d(final COM height)/d(torque amplitude) for a worm tumbling in the air (smooth)."""
-    system = sj.make_system(dtype=F64)
+    system = sj.make_system(GRAD_SPEC, dtype=F64)
     s0 = sj.initial_state(system, clearance=5.0)
 
+    @jax.jit
     def f(a):
-        traj = sj.simulate(system, s0, wave(a), 2e-3, 100, stride=100)
-        kin = sj.kinematics.forward_kinematics(system, traj.final)
-        return kin.p[-1, 2] + kin.p[0, 0]
+        traj = sj.simulate(system, s0, wave(a, PHASE[: GRAD_SPEC.n_joints]), 2e-3, 100, stride=100)
+        kin = sj.forward_kinematics(system, traj.final)
+        return kin.p[-1][2] + kin.p[0][0]
 
-    g = float(jax.grad(f)(15.0))
+    g = float(jax.jit(jax.grad(f))(15.0))
     h = 1e-4
     fd = float((f(15.0 + h) - f(15.0 - h)) / (2 * h))
     assert g == pytest.approx(fd, rel=1e-6)
@@ -145,13 +194,13 @@ def test_gradient_matches_central_differences_in_air():
 @pytest.mark.parametrize("model", ["anchor", "velocity"])
 def test_gradient_matches_central_differences_on_ground(model):
     """Short-horizon COM advance on the ground, both friction models."""
-    system = sj.make_system(contact=sj.ContactParams(friction_model=model), dtype=F64)
+    system = sj.make_system(GRAD_SPEC, contact=sj.ContactParams(friction_model=model), dtype=F64)
     s0 = sj.initial_state(system)
     f = jax.jit(lambda a: _final_x(system, s0, a, n=60))
-    g = float(jax.grad(f)(20.0))
+    g = float(jax.jit(jax.grad(f))(20.0))
     h = 1e-5
     fd = float((f(20.0 + h) - f(20.0 - h)) / (2 * h))
-    assert np.isfinite(g)
+    assert np.isfinite(g) and abs(g) > 1e-6
     assert g == pytest.approx(fd, rel=1e-3, abs=1e-7)
 
 

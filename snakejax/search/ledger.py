@@ -147,14 +147,13 @@ class Ledger:
 
     # -- host evaluation ----------------------------------------------------------------------
     def _run(self, fn, x):
-        # Full chunks, then the remainder: a single row runs unpadded (the same compiled
-        # function at batch 1, compiled on first use), more rows are padded to a chunk.
+        # Every call runs whole chunks (the last padded with copies of the last row): one
+        # compiled program per kind, and the engine is elementwise, so padding never changes
+        # a row's bits.
         m = x.shape[0]
-        full = m - m % self.chunk
-        rest = m - full
-        pad = 0 if rest <= 1 else self.chunk - rest
+        pad = (-m) % self.chunk
         xs = np.concatenate([x, np.repeat(x[-1:], pad, 0)]) if pad else x
-        sizes = [self.chunk] * (full // self.chunk) + ([1] if rest == 1 else [self.chunk] if rest else [])
+        sizes = [self.chunk] * (xs.shape[0] // self.chunk)
         parts, i = [], 0
         # Inside a pure_callback JAX sets a default device; without resetting it every
         # compiled function would be looked up under a different cache key and recompiled.
