@@ -19,7 +19,9 @@ _LONGEST_FIRST = (
     "test_notebooks.py",
     "test_train.py",
     "test_gradient_vs_annealing.py",
-    "test_soa.py",
+    "test_engine.py",
+    "test_simulator_api.py",
+    "test_mujoco_reference.py",
     "test_experiments.py",
     "test_evaluate.py",
 )

@@ -115,12 +115,14 @@ def test_vmap_over_programs_states_and_parameters_matches_loop():
     assert float(batched[1] - batched[0]) == pytest.approx(3.0, abs=1e-9)  # flat ground: translation invariant
     assert abs(float(batched[3] - 1.0 - batched[2])) > 1e-4  # the program matters
     # Over model / terrain parameters: a stack of systems with different slope and stiffness,
-    # against the same model built with constants (folded at trace time).
+    # against the same model built with constants (folded at trace time).  Traced parameters
+    # fold nothing, so this program is the largest: a two-segment worm.
+    tiny = sj.WormSpec(n_segments=2, n_muscles=1)
     systems = jax.vmap(
-        lambda s, k: sj.make_system(SMALL, terrain=sj.Plane(s), contact=sj.ContactParams(stiffness=k), dtype=F64)
+        lambda s, k: sj.make_system(tiny, terrain=sj.Plane(s), contact=sj.ContactParams(stiffness=k), dtype=F64)
     )(jnp.array([0.0, 0.2]), jnp.array([1e4, 2e4]))
     out = jax.jit(jax.vmap(lambda sy: _final_x(sy, sj.initial_state(sy), 20.0)))(systems)
-    sloped = sj.make_system(SMALL, terrain=sj.Plane(0.2), contact=sj.ContactParams(stiffness=2e4), dtype=F64)
+    sloped = sj.make_system(tiny, terrain=sj.Plane(0.2), contact=sj.ContactParams(stiffness=2e4), dtype=F64)
     ref = jax.jit(lambda: _final_x(sloped, sj.initial_state(sloped), 20.0))()
     assert float(out[1]) == pytest.approx(float(ref), abs=1e-9)
     assert abs(float(out[1] - out[0])) > 1e-3  # the slope matters
