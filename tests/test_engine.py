@@ -334,3 +334,10 @@ def test_errors_at_the_boundary():
     with pytest.raises(ValueError, match=r"state batch \(2,\) does not match the controllers' batch \(3,\)"):
         sj.rollout(system, jnp.zeros((3, 28)), 2e-3, 10, state=s)
     assert math.isfinite(float(system.blowup_speed))
+
+
+def test_torque_function_of_wrong_shape_is_named():
+    system = sj.make_system(sj.WormSpec(n_segments=3, n_muscles=1))
+    s0 = sj.initial_state(system)
+    with pytest.raises(ValueError, match=r"torque function must return shape \(n_joints,\) or \(n_joints, \*batch\)"):
+        sj.simulate(system, s0, lambda t: jnp.zeros(5), 1e-3, 2)

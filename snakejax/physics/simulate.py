@@ -67,8 +67,13 @@ class TimeFunction(Policy):
 
     def __call__(self, t, state, kin, carry):
         tau = jnp.asarray(self.fn(t), state.q.dtype)
-        if tau.ndim == 1:
+        nj = state.q.shape[0]
+        if tau.shape == (nj,):
             tau = jnp.reshape(tau, tau.shape + (1,) * t.ndim)
+        elif tau.shape != state.q.shape:
+            raise ValueError(
+                f"torque function must return shape (n_joints,) or (n_joints, *batch) = {state.q.shape}, got {tau.shape}"
+            )
         return jnp.broadcast_to(tau, state.q.shape), carry
 
 
