@@ -234,7 +234,24 @@ def rows(x, n_lead: int = 1):
     shape = jnp.shape(x)
     lead = int(np.prod(shape[:n_lead]))
     flat = jnp.reshape(x, (lead,) + tuple(shape[n_lead:]))
-    return [flat[i] for i in range(lead)]
+    if lead == 1:
+        return [flat[0]]
+    return list(_unstack(flat))
+
+
+@jax.custom_jvp
+def _unstack(x):
+    # Slices in the primal (XLA:CPU fuses them into their consumers; a split it does not) ...
+    return tuple(x[i] for i in range(x.shape[0]))
+
+
+@_unstack.defjvp
+def _unstack_jvp(primals, tangents):
+    # ... and one split on the tangents, which reverse mode transposes into one concatenate
+    # (each slice would transpose into a zero-padded copy of the whole array: lead² work).
+    (x,), (dx,) = primals, tangents
+    n = x.shape[0]
+    return _unstack(x), tuple(jnp.squeeze(r, 0) for r in jax.lax.split(dx, (1,) * n))
 
 
 def tree_reduce(op, xs):
