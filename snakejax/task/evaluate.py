@@ -30,7 +30,7 @@ from jaxtyping import ArrayLike, Float
 
 from ..control.controller import ControllerLayout
 from ..model.spec import WormSpec
-from ..model.system import ContactParams, make_system
+from ..model.system import ContactParams, System, jax_tree_cast, make_system
 from ..model.terrain import Plane
 from ..physics import algebra as al
 from ..physics.simulate import DEFAULT_DT
@@ -65,13 +65,30 @@ def evaluate_one(
     Builds the :class:`~snakejax.model.system.System` inside, so ``vmap`` over ``slope``, the
     contact leaves (e.g. friction) and ``dt`` works; keyword arguments are static.
     """
-    system = make_system(spec, contact=contact, terrain=Plane(slope), dtype=dtype)
-    return rollout(system, theta, dt, n_steps, layout=layout, config=config)
+    return rollout(ground_system(spec, contact, slope, dtype), theta, dt, n_steps, layout=layout, config=config)
+
+
+@functools.lru_cache(maxsize=16)
+def _spec_system(spec: WormSpec, dtype: str) -> System:
+    with jax.ensure_compile_time_eval():  # concrete even when first asked for inside a trace
+        return make_system(spec, dtype=dtype)
+
+
+def ground_system(spec: WormSpec, contact: ContactParams, slope, dtype) -> System:
+    """The :class:`System` of ``spec`` on a plane of ``slope`` with ``contact``.
+
+    The worm's own leaves (masses, inertias, hinge points, muscle map) stay concrete even
+    inside ``jit``, so :class:`~snakejax.physics.params.Params` folds them into the step;
+    only the ground (``contact``, ``slope``) is traced, so changing it does not recompile.
+    """
+    base = _spec_system(spec, jnp.dtype(dtype).name)
+    ground = jax_tree_cast((contact, Plane(slope)), base.dtype)
+    return eqx.tree_at(lambda s: (s.contact, s.terrain), base, ground)
 
 
 def _chunk_fn(spec, layout, config, n_steps, dtype, record_every=None):
     def batch(thetas, slope, contact, dt):
-        system = make_system(spec, contact=contact, terrain=Plane(slope), dtype=jnp.dtype(dtype))
+        system = ground_system(spec, contact, slope, dtype)
         return rollout(system, thetas, dt, n_steps, layout=layout, config=config, record_every=record_every)
 
     return batch
@@ -281,7 +298,7 @@ def evaluate_trajectory(
         return jax.tree_util.tree_map(lambda x: x[..., 0], (outcome, rec))
 
     outcome, recorded = _jit_sharded(lane0, _fast_math(chunk_size))(thetas, slope_a, contact, dt_a)
-    system = make_system(spec, contact=contact, terrain=Plane(slope), dtype=f)
+    system = ground_system(spec, contact, slope, f)
     s0 = initial_state(system)
     frames = jax.tree_util.tree_map(lambda a, b: jnp.concatenate([a[..., None], jnp.moveaxis(b, 0, -1)], -1), s0, recorded)
     return system, outcome, frames
