@@ -22,7 +22,18 @@ Flat parameter layout (``n_params = n_muscles·N + 1``, 28 for the default N = 9
 
     theta = [w_00 … w_0(N−1),  w_10 … w_1(N−1),  …,  w_(M−1)0 … w_(M−1)(N−1),  T]
 
-i.e. muscle-major weights, then the period in seconds.  :class:`ControllerLayout` is the
+i.e. muscle-major weights, then the period in seconds.
+
+**Steering** (``ControllerLayout.steer_muscles``, a closed-loop family for worms with yaw
+joints): one gain ``g_k`` per steering muscle is appended after the period, and during a
+march those muscles add heading feedback to their tent torque,
+
+    τ_k += A · clip(g_k · e, −1, 1),   e = heading − target ∈ (−π, π],
+
+with ``e`` the body's heading error (:func:`snakejax.physics.quantities.body_direction`),
+saturated at the amplitude A; gains lie in ``[−steer_gain_max, steer_gain_max]`` (per rad),
+so the sign that steers back is learned.  Without steering muscles the layout is the
+original's and a vector is exactly as before.  :class:`ControllerLayout` is the
 static description of that layout (counts and bounds); :class:`TentController` is the
 structured, traced form.  Optimizers should work on the unconstrained form
 (:meth:`ControllerLayout.from_unconstrained`, a sigmoid onto the box) so every iterate is a
@@ -41,6 +52,7 @@ import numpy as np
 from jaxtyping import Array, ArrayLike, Float, PRNGKeyArray
 
 from ..physics.algebra import lead_reduce, mul, total
+from ..physics.quantities import body_direction, heading_error
 
 AMPLITUDE = 80.0
 """Torque amplitude A (torque units): a weight of 1 (0) gives +A/2 (−A/2) at its node."""
@@ -56,6 +68,9 @@ PERIOD_MAX = 250 * PERIOD_UNIT
 
 DEFAULT_N_NODES = 9
 """Tent functions per muscle in the original."""
+
+STEER_GAIN_MAX = 5.0
+"""Bound of the steering gains (per rad of heading error): 5/rad saturates at 11.5°."""
 
 
 def tent_basis(phase: Float[ArrayLike, "*s"], n_nodes: int) -> Float[Array, " N *s"]:
@@ -93,17 +108,29 @@ class TentController(eqx.Module):
     weights: Float[Array, " nm N *batch"]
     period: Float[Array, " *batch"]
     amplitude: float = eqx.field(static=True, default=AMPLITUDE)
+    steer_gain: Float[Array, " ns *batch"] | None = None
+    steer_muscles: tuple[int, ...] = eqx.field(static=True, default=())
+    heading: float = eqx.field(static=True, default=0.0)
 
-    def muscle_torques(self, t: Float[ArrayLike, " *batch"]) -> Float[Array, " nm *batch"]:
-        """τ_k(t) = A Σ_j (w_kj − ½) B_j(t/T), shape (n_muscles, *batch), torque units."""
+    def muscle_torques(self, t: Float[ArrayLike, " *batch"], kin=None) -> Float[Array, " nm *batch"]:
+        """τ_k(t) = A Σ_j (w_kj − ½) B_j(t/T), shape (n_muscles, *batch), torque units, plus the
+        steering feedback on the steering muscles when ``kin`` (the kinematics) is given."""
         t = jnp.asarray(t, self.weights.dtype)
         basis = tent_basis(t / self.period, self.weights.shape[1])  # (N, *batch)
-        return self.amplitude * lead_reduce(jnp.add, (self.weights - 0.5) * basis[None], (1,))
+        tau = self.amplitude * lead_reduce(jnp.add, (self.weights - 0.5) * basis[None], (1,))
+        if not self.steer_muscles or kin is None:
+            return tau
+        err = heading_error(body_direction(kin), self.heading)
+        rows = [tau[k] for k in range(tau.shape[0])]
+        for i, k in enumerate(self.steer_muscles):
+            rows[k] = rows[k] + self.amplitude * jnp.clip(self.steer_gain[i] * err, -1.0, 1.0)
+        return jnp.stack(rows)
 
-    def joint_torques(self, muscle_map, t: Float[ArrayLike, " *batch"]) -> Float[Array, " nj *batch"]:
+    def joint_torques(self, muscle_map, t: Float[ArrayLike, " *batch"], kin=None) -> Float[Array, " nj *batch"]:
         """Joint torques ``muscle_map @ τ(t)``, shape (n_joints, *batch).  ``muscle_map``
-        (nj, nm) is an array or nested floats (folded: zero gains cost nothing)."""
-        muscle = self.muscle_torques(t)
+        (nj, nm) is an array or nested floats (folded: zero gains cost nothing); ``kin``
+        feeds the steering muscles (see :meth:`muscle_torques`)."""
+        muscle = self.muscle_torques(t, kin)
         mm = muscle_map if isinstance(muscle_map, list) else _fold(muscle_map)
         rows = [total(mul(mm[j][k], muscle[k]) for k in range(muscle.shape[0])) for j in range(len(mm))]
         return jnp.stack([jnp.broadcast_to(jnp.asarray(r, muscle.dtype), muscle.shape[1:]) for r in rows])
@@ -124,6 +151,9 @@ class ControllerLayout:
         n_nodes: tent functions per muscle, N; original 9.
         period_min, period_max: period bounds (s); default [0.25, 1.25] (see module doc).
         amplitude: torque amplitude A (torque units); original 80.
+        steer_muscles: muscles with heading feedback, one gain each after the period
+            (default none: the original's open-loop layout); usually ``WormSpec.yaw_muscles``.
+        steer_gain_max: gain bound (per rad), default :data:`STEER_GAIN_MAX`.
     """
 
     n_muscles: int = 3
@@ -131,6 +161,8 @@ class ControllerLayout:
     period_min: float = PERIOD_MIN
     period_max: float = PERIOD_MAX
     amplitude: float = AMPLITUDE
+    steer_muscles: tuple[int, ...] = ()
+    steer_gain_max: float = STEER_GAIN_MAX
 
     def __post_init__(self):
         for name in ("n_muscles", "n_nodes"):
@@ -146,25 +178,46 @@ class ControllerLayout:
             )
         if not (math.isfinite(self.amplitude) and self.amplitude > 0):
             raise ValueError(f"ControllerLayout.amplitude must be positive, got {self.amplitude!r}")
+        steer = tuple(int(k) for k in self.steer_muscles)
+        if any(not 0 <= k < self.n_muscles for k in steer) or len(set(steer)) != len(steer):
+            raise ValueError(
+                f"ControllerLayout.steer_muscles must be distinct muscle indices in [0, {self.n_muscles}), "
+                f"got {self.steer_muscles!r}"
+            )
+        object.__setattr__(self, "steer_muscles", steer)
+        if not (math.isfinite(self.steer_gain_max) and self.steer_gain_max > 0):
+            raise ValueError(f"ControllerLayout.steer_gain_max must be positive, got {self.steer_gain_max!r}")
 
     @property
     def n_weights(self) -> int:
         return self.n_muscles * self.n_nodes
 
     @property
+    def n_steer(self) -> int:
+        return len(self.steer_muscles)
+
+    @property
+    def period_index(self) -> int:
+        """Index of the period in the flat vector (``n_weights``)."""
+        return self.n_weights
+
+    @property
     def n_params(self) -> int:
-        """Length of the flat vector: ``n_muscles·n_nodes + 1``."""
-        return self.n_weights + 1
+        """Length of the flat vector: ``n_muscles·n_nodes + 1 + n_steer``."""
+        return self.n_weights + 1 + self.n_steer
 
     def bounds(self) -> tuple[np.ndarray, np.ndarray]:
-        """``(lower, upper)``, each (n_params,): weights in [0, 1], period in [period_min, period_max]."""
-        lo = np.concatenate([np.zeros(self.n_weights), [self.period_min]])
-        hi = np.concatenate([np.ones(self.n_weights), [self.period_max]])
+        """``(lower, upper)``, each (n_params,): weights in [0, 1], period in [period_min,
+        period_max], steering gains in ``[−steer_gain_max, steer_gain_max]``."""
+        g = np.full(self.n_steer, self.steer_gain_max)
+        lo = np.concatenate([np.zeros(self.n_weights), [self.period_min], -g])
+        hi = np.concatenate([np.ones(self.n_weights), [self.period_max], g])
         return lo, hi
 
     def names(self) -> list[str]:
-        """Human-readable name of each flat entry (``w[k,j]`` and ``period``)."""
-        return [f"w[{k},{j}]" for k in range(self.n_muscles) for j in range(self.n_nodes)] + ["period"]
+        """Human-readable name of each flat entry (``w[k,j]``, ``period``, ``gain[k]``)."""
+        return ([f"w[{k},{j}]" for k in range(self.n_muscles) for j in range(self.n_nodes)] + ["period"]
+                + [f"gain[{k}]" for k in self.steer_muscles])
 
     # -- boundary checks (concrete values only) ------------------------------------------
     def validate(self, theta: ArrayLike) -> np.ndarray:
@@ -178,7 +231,8 @@ class ControllerLayout:
         if arr.ndim not in (1, 2) or arr.shape[-1] != self.n_params:
             raise ValueError(
                 f"controller parameters must have shape ({self.n_params},) or (B, {self.n_params}) "
-                f"for {self.n_muscles} muscles x {self.n_nodes} nodes + period, got {arr.shape}"
+                f"for {self.n_muscles} muscles x {self.n_nodes} nodes + period"
+                + (f" + {self.n_steer} steering gains" if self.n_steer else "") + f", got {arr.shape}"
             )
         flat = arr.reshape(-1, self.n_params)
         names = self.names()
@@ -197,16 +251,19 @@ class ControllerLayout:
         return arr
 
     # -- structured <-> flat (traceable) ---------------------------------------------------
-    def unflatten(self, theta: Float[ArrayLike, " *batch P"]) -> TentController:
+    def unflatten(self, theta: Float[ArrayLike, " *batch P"], heading: float = 0.0) -> TentController:
         """Flat vectors (*batch, n_params) → a batch-last :class:`TentController` (no checks;
-        traceable): weights (nm, N, *batch), period (*batch)."""
+        traceable): weights (nm, N, *batch), period (*batch), steering gains (ns, *batch)
+        steering towards ``heading`` (rad)."""
         theta = jnp.asarray(theta)
         if theta.ndim < 1 or theta.shape[-1] != self.n_params:
             raise ValueError(f"unflatten expects shape (*batch, {self.n_params}), got {theta.shape}")
         batch = theta.shape[:-1]
         w = theta[..., : self.n_weights].reshape(batch + (self.n_muscles, self.n_nodes))
         w = jnp.moveaxis(w, (-2, -1), (0, 1))
-        return TentController(weights=w, period=theta[..., self.n_weights], amplitude=self.amplitude)
+        gains = jnp.moveaxis(theta[..., self.n_weights + 1:], -1, 0) if self.n_steer else None
+        return TentController(weights=w, period=theta[..., self.n_weights], amplitude=self.amplitude,
+                              steer_gain=gains, steer_muscles=self.steer_muscles, heading=float(heading))
 
     def flatten(self, controller: TentController) -> Float[Array, " *batch P"]:
         """:class:`TentController` → flat (*batch, n_params)."""
@@ -217,7 +274,12 @@ class ControllerLayout:
             )
         batch = w.shape[2:]
         flat = jnp.moveaxis(w, (0, 1), (-2, -1)).reshape(batch + (self.n_weights,))
-        return jnp.concatenate([flat, jnp.asarray(controller.period)[..., None]], axis=-1)
+        parts = [flat, jnp.asarray(controller.period)[..., None]]
+        if self.n_steer:
+            if controller.steer_gain is None or controller.steer_gain.shape[0] != self.n_steer:
+                raise ValueError(f"controller needs {self.n_steer} steering gains (ns, *batch)")
+            parts.append(jnp.moveaxis(controller.steer_gain, 0, -1))
+        return jnp.concatenate(parts, axis=-1)
 
     # -- unconstrained reparametrisation (traceable) ----------------------------------------
     def from_unconstrained(self, z: Float[ArrayLike, "... P"]) -> Float[Array, "... P"]:

@@ -1,19 +1,23 @@
 """Controller files: JSON holding a flat parameter vector, its layout and the worm it was learned for.
 
-Format (``"format": "snakejax.controller"``, ``"version": 1``)::
+Format (``"format": "snakejax.controller"``, ``"version": 2``)::
 
     {
       "format": "snakejax.controller",
-      "version": 1,
+      "version": 2,
       "name": "lee2009",                     # optional label
       "n_nodes": 9,                          # N, tent functions per muscle
       "n_muscles": 3,
-      "period": 0.736576,                    # s; must equal params[-1]
+      "period": 0.736576,                    # s; must equal params[n_muscles*N]
       "period_bounds": [0.25, 1.25],         # s
       "amplitude": 80.0,                     # torque units
-      "params": [w_00, ..., w_28, T],        # n_muscles*N + 1 numbers, layout of snakejax.controller
+      "steer_muscles": [],                   # muscles with heading feedback (version 2)
+      "steer_gain_max": 5.0,                 # per rad (version 2)
+      "params": [w_00, ..., w_28, T, g...],  # n_muscles*N + 1 + n_steer numbers (snakejax.control.controller)
       "spec": {"n_segments": 10, ...}        # the WormSpec fields it was learned for
     }
+
+Version 1 files (no steering fields) still load, to the same controller and the same score.
 
 :func:`load_controller` raises ``FileNotFoundError`` for a missing file and ``ValueError``
 naming the problem for anything else (not JSON, wrong format, missing or inconsistent
@@ -33,7 +37,8 @@ from ..model.spec import WormSpec
 from .controller import PRESETS, ControllerLayout
 
 FORMAT = "snakejax.controller"
-VERSION = 1
+VERSION = 2
+READABLE_VERSIONS = (1, 2)
 
 
 @dataclasses.dataclass(frozen=True, eq=False)
@@ -54,7 +59,7 @@ class SavedController:
 
     @property
     def period(self) -> float:
-        return float(self.params[-1])
+        return float(self.params[self.layout.period_index])
 
 
 def spec_to_dict(spec: WormSpec) -> dict:
@@ -102,9 +107,11 @@ def controller_to_dict(
         "name": name,
         "n_nodes": layout.n_nodes,
         "n_muscles": layout.n_muscles,
-        "period": float(theta[-1]),
+        "period": float(theta[layout.period_index]),
         "period_bounds": [layout.period_min, layout.period_max],
         "amplitude": layout.amplitude,
+        "steer_muscles": list(layout.steer_muscles),
+        "steer_gain_max": layout.steer_gain_max,
         "params": [float(x) for x in theta],
         "spec": spec_to_dict(spec),
     }
@@ -146,8 +153,13 @@ def controller_from_dict(d, where: str = "controller") -> SavedController:
         raise ValueError(
             f"{where}: not a snakejax controller file ('format' must be {FORMAT!r}, got {d.get('format')!r})"
         )
-    if d.get("version") != VERSION:
-        raise ValueError(f"{where}: unsupported version {d.get('version')!r} (this snakejax reads version {VERSION})")
+    version = d.get("version")
+    if version not in READABLE_VERSIONS:
+        raise ValueError(
+            f"{where}: unsupported version {version!r} (this snakejax reads versions {list(READABLE_VERSIONS)})"
+        )
+    if version == 1 and ("steer_muscles" in d or "steer_gain_max" in d):
+        raise ValueError(f"{where}: steering fields need version 2")
     n_nodes = _integer(d, "n_nodes", where)
     n_muscles = _integer(d, "n_muscles", where)
     period = _number(d, "period", where)
@@ -155,6 +167,10 @@ def controller_from_dict(d, where: str = "controller") -> SavedController:
     if not (isinstance(bounds, list) and len(bounds) == 2):
         raise ValueError(f"{where}: 'period_bounds' must be a list [min, max], got {bounds!r}")
     amplitude = _number(d, "amplitude", where) if "amplitude" in d else ControllerLayout.amplitude
+    steer = d.get("steer_muscles", [])
+    if not (isinstance(steer, list) and all(isinstance(k, int) and not isinstance(k, bool) for k in steer)):
+        raise ValueError(f"{where}: 'steer_muscles' must be a list of muscle indices, got {steer!r}")
+    gain_max = _number(d, "steer_gain_max", where) if "steer_gain_max" in d else ControllerLayout.steer_gain_max
     try:
         layout = ControllerLayout(
             n_muscles=n_muscles,
@@ -162,6 +178,8 @@ def controller_from_dict(d, where: str = "controller") -> SavedController:
             period_min=float(bounds[0]),
             period_max=float(bounds[1]),
             amplitude=amplitude,
+            steer_muscles=tuple(steer),
+            steer_gain_max=gain_max,
         )
     except (TypeError, ValueError) as e:
         raise ValueError(f"{where}: {e}") from None
@@ -173,7 +191,8 @@ def controller_from_dict(d, where: str = "controller") -> SavedController:
         raise ValueError(f"{where}: 'params' must be a list of {layout.n_params} numbers")
     if len(params) != layout.n_params:
         raise ValueError(
-            f"{where}: 'params' has {len(params)} numbers, expected n_muscles*n_nodes + 1 = {layout.n_params}"
+            f"{where}: 'params' has {len(params)} numbers, expected n_muscles*n_nodes + 1"
+            + (" + n_steer" if layout.n_steer else "") + f" = {layout.n_params}"
         )
     if any(isinstance(x, bool) or not isinstance(x, (int, float)) for x in params):
         raise ValueError(f"{where}: 'params' must hold only numbers")
@@ -181,8 +200,9 @@ def controller_from_dict(d, where: str = "controller") -> SavedController:
         theta = layout.validate(np.asarray(params, dtype=float))
     except ValueError as e:
         raise ValueError(f"{where}: {e}") from None
-    if not math.isclose(theta[-1], period, rel_tol=1e-9, abs_tol=1e-12):
-        raise ValueError(f"{where}: 'period' = {period!r} disagrees with the last parameter {theta[-1]!r}")
+    T = theta[layout.period_index]
+    if not math.isclose(T, period, rel_tol=1e-9, abs_tol=1e-12):
+        raise ValueError(f"{where}: 'period' = {period!r} disagrees with the period parameter {T!r}")
     return SavedController(params=theta, layout=layout, spec=spec, name=str(d.get("name", "")))
 
 

@@ -188,7 +188,7 @@ class MarchPause(Policy):
                 gate = _smoothstep(local / cfg.blend_time) - _smoothstep((local - cfg.march_time) / cfg.blend_time)
             else:
                 gate = (local < cfg.march_time).astype(local.dtype)
-            march_tau = self.controller.joint_torques(self.muscle_map, local)
+            march_tau = self.controller.joint_torques(self.muscle_map, local, kin)
             tau = gate * march_tau + (1.0 - gate) * pause_torque(cfg, state.q, state.qd)
             new = GaitCarry(marching=local < cfg.march_time, phase_start=carry.phase_start, cycles=cyc.astype(jnp.int32))
             return tau, new
@@ -198,7 +198,7 @@ class MarchPause(Policy):
         switch = march_over | pause_over
         marching = carry.marching ^ switch
         start = jnp.where(switch, t, carry.phase_start)
-        march_tau = self.controller.joint_torques(self.muscle_map, t - start)
+        march_tau = self.controller.joint_torques(self.muscle_map, t - start, kin)
         tau = jnp.where(marching, march_tau, pause_torque(cfg, state.q, state.qd))
         new = GaitCarry(marching=marching, phase_start=start, cycles=carry.cycles + pause_over.astype(jnp.int32))
         return tau, new

@@ -17,6 +17,13 @@ time in seconds, so forces are mass·length/s² and torques mass·length²/s²):
   (right-hand rule about +y).
 * Muscle k drives the joints in column k of ``muscle_map`` (shape joints × muscles); the
   default groups three adjacent joints per muscle, each receiving the muscle's full torque.
+* Joint patterns (``joints``): ``"pitch"`` (every hinge about +y, the original) or
+  ``"pitch-yaw"`` (alternating +y, +z from joint 0, as in modular snake robots: the +z
+  hinges turn the body in the ground plane, positive = the child turns left).  A pattern
+  builds the axes and, by default, the muscle map: the first ``n_muscles − n_yaw_muscles``
+  muscles take contiguous groups of the pitch joints, the last ``n_yaw_muscles`` of the yaw
+  joints.  With a pattern no muscle may drive both kinds of joint.  :meth:`WormSpec.pitch_yaw`
+  builds the usual pitch-yaw worm (3 pitch muscles, 2 yaw muscles).
 """
 
 from __future__ import annotations
@@ -35,6 +42,31 @@ def _default_muscle_map(n_joints: int, n_muscles: int) -> tuple[tuple[float, ...
         k = int(np.searchsorted(bounds, j, side="right") - 1)
         rows.append(tuple(1.0 if kk == k else 0.0 for kk in range(n_muscles)))
     return tuple(rows)
+
+
+JOINT_PATTERNS = ("pitch", "pitch-yaw")
+"""Named joint-axis patterns of :attr:`WormSpec.joints`."""
+
+PITCH_AXIS, YAW_AXIS = (0.0, 1.0, 0.0), (0.0, 0.0, 1.0)
+
+
+def _pattern_axes(pattern: str, n_joints: int) -> list[tuple[float, float, float]]:
+    if pattern == "pitch":
+        return [PITCH_AXIS] * n_joints
+    return [PITCH_AXIS if j % 2 == 0 else YAW_AXIS for j in range(n_joints)]
+
+
+def _grouped_muscle_map(kinds: list[str], n_pitch: int, n_yaw: int) -> tuple[tuple[float, ...], ...]:
+    """Contiguous groups of the pitch joints for the first muscles, of the yaw joints for the last."""
+    nm = n_pitch + n_yaw
+    rows = [[0.0] * nm for _ in kinds]
+    for kind, first, count in (("pitch", 0, n_pitch), ("yaw", n_pitch, n_yaw)):
+        idx = [j for j, k in enumerate(kinds) if k == kind]
+        if count == 0:
+            continue
+        for pos, row in enumerate(_default_muscle_map(len(idx), count)):
+            rows[idx[pos]][first + row.index(1.0)] = 1.0
+    return tuple(tuple(r) for r in rows)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -57,6 +89,11 @@ class WormSpec:
         limit_damping: penalty damping while beyond the limit (torque·s/rad).
         contact_grid: contact points per cube edge: 2 samples the 8 corners, g > 2 samples
             every surface point of a g×g×g lattice (26 points for g = 3, 56 for g = 4).
+        joints: a joint pattern of :data:`JOINT_PATTERNS` (then ``joint_axes`` must be
+            ``None`` or equal to the pattern's), or ``None``: the axes are ``joint_axes``
+            (default: all pitch).
+        n_yaw_muscles: with ``joints="pitch-yaw"``, how many of the ``n_muscles`` muscles
+            drive the yaw joints (the last ones); 0 otherwise.
     """
 
     n_segments: int = 10
@@ -71,6 +108,13 @@ class WormSpec:
     limit_stiffness: float = 2000.0
     limit_damping: float = 20.0
     contact_grid: int = 2
+    joints: str | None = None
+    n_yaw_muscles: int = 0
+
+    @classmethod
+    def pitch_yaw(cls, pitch_muscles: int = 3, yaw_muscles: int = 2, **kw) -> "WormSpec":
+        """A worm with alternating pitch and yaw hinges, ``pitch_muscles`` + ``yaw_muscles``."""
+        return cls(joints="pitch-yaw", n_muscles=pitch_muscles + yaw_muscles, n_yaw_muscles=yaw_muscles, **kw)
 
     def __post_init__(self):
         if not isinstance(self.n_segments, (int, np.integer)) or self.n_segments < 2:
@@ -82,6 +126,35 @@ class WormSpec:
         nj = self.n_segments - 1
         if not isinstance(self.n_muscles, (int, np.integer)) or not 1 <= self.n_muscles <= nj:
             raise ValueError(f"WormSpec.n_muscles must be an integer in [1, {nj}], got {self.n_muscles!r}")
+        if self.joints is not None and self.joints not in JOINT_PATTERNS:
+            raise ValueError(f"WormSpec.joints must be one of {JOINT_PATTERNS} or None, got {self.joints!r}")
+        if not isinstance(self.n_yaw_muscles, (int, np.integer)) or self.n_yaw_muscles < 0:
+            raise ValueError(f"WormSpec.n_yaw_muscles must be an integer >= 0, got {self.n_yaw_muscles!r}")
+        kinds = None
+        if self.joints is not None:
+            pattern_axes = tuple(_pattern_axes(self.joints, nj))
+            if self.joint_axes is not None and not np.allclose(np.asarray(self.joint_axes, float), pattern_axes):
+                raise ValueError(f"WormSpec: joint_axes disagree with joints={self.joints!r}; give one or the other")
+            kinds = ["pitch" if a == PITCH_AXIS else "yaw" for a in _pattern_axes(self.joints, nj)]
+            n_kind = {k: kinds.count(k) for k in ("pitch", "yaw")}
+            n_pitch_m = self.n_muscles - self.n_yaw_muscles
+            if self.joints == "pitch" and self.n_yaw_muscles:
+                raise ValueError("WormSpec: a pitch-only worm has no yaw joints for n_yaw_muscles to drive")
+            if self.joints == "pitch-yaw" and not 1 <= self.n_yaw_muscles <= n_kind["yaw"]:
+                raise ValueError(
+                    f"WormSpec: joints='pitch-yaw' has {n_kind['yaw']} yaw joints; n_yaw_muscles must be in "
+                    f"[1, {n_kind['yaw']}], got {self.n_yaw_muscles}"
+                )
+            if not 1 <= n_pitch_m <= n_kind["pitch"]:
+                raise ValueError(
+                    f"WormSpec: {self.n_muscles} muscles - {self.n_yaw_muscles} yaw muscles leaves {n_pitch_m} pitch "
+                    f"muscles for {n_kind['pitch']} pitch joints"
+                )
+            object.__setattr__(self, "joint_axes", pattern_axes)
+            if self.muscle_map is None:
+                object.__setattr__(self, "muscle_map", _grouped_muscle_map(kinds, n_pitch_m, self.n_yaw_muscles))
+        elif self.n_yaw_muscles:
+            raise ValueError("WormSpec.n_yaw_muscles needs a joint pattern (joints='pitch-yaw')")
         if self.joint_axes is None:
             axes = np.tile([0.0, 1.0, 0.0], (nj, 1))
         else:
@@ -106,6 +179,21 @@ class WormSpec:
                 raise ValueError("WormSpec.muscle_map must be finite")
             mm = tuple(tuple(float(c) for c in row) for row in arr)
         object.__setattr__(self, "muscle_map", mm)
+        if kinds is not None:
+            arr = np.asarray(mm)
+            for k in range(self.n_muscles):
+                driven = {kinds[j] for j in np.flatnonzero(arr[:, k])}
+                if len(driven) > 1:
+                    raise ValueError(
+                        f"WormSpec: muscle {k} drives both pitch and yaw joints; with joints={self.joints!r} each "
+                        "muscle must drive one kind (the muscle map does not match the joint pattern)"
+                    )
+                want = "yaw" if k >= self.n_muscles - self.n_yaw_muscles else "pitch"
+                if driven and driven != {want}:
+                    raise ValueError(
+                        f"WormSpec: muscle {k} drives {driven.pop()} joints but is a {want} muscle (the last "
+                        f"n_yaw_muscles={self.n_yaw_muscles} muscles drive the yaw joints)"
+                    )
         if not abs(self.hinge_height) <= self.side / 2:
             raise ValueError(f"WormSpec.hinge_height must lie in [-side/2, side/2], got {self.hinge_height!r}")
         if not 0 < self.joint_limit <= math.pi:
@@ -138,6 +226,11 @@ class WormSpec:
         pts = np.stack(np.meshgrid(s, s, s, indexing="ij"), axis=-1).reshape(-1, 3)
         on_surface = np.any(np.isclose(np.abs(pts), self.side / 2), axis=1)
         return pts[on_surface]
+
+    @property
+    def yaw_muscles(self) -> tuple[int, ...]:
+        """Indices of the muscles that drive yaw joints (the steering muscles); () if none."""
+        return tuple(range(self.n_muscles - self.n_yaw_muscles, self.n_muscles))
 
     def muscle_matrix(self) -> np.ndarray:
         """(n_joints, n_muscles) muscle-to-joint torque map."""

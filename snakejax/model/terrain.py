@@ -6,15 +6,33 @@ normal ``n(x, y)``, returned component first as a tuple ``(n_x, n_y, n_z)`` of a
 that shape (or broadcastable to it).  Contact uses the first-order signed distance
 ``φ(p) = (p_z − h(x, y)) · n_z``, exact for a plane, so a height field only needs to implement
 :meth:`Terrain.height` and :meth:`Terrain.normal` with elementwise JAX operations.
+
+Every terrain also names its **base plane** (:meth:`Terrain.base_normal`,
+:meth:`Terrain.base_height`): the plane the relief sits on.  The worm starts lying on the
+base plane, lifted just clear of the relief under it (so it never starts inside a bump), and
+the objective measures advance along the base plane (:meth:`Terrain.uphill`,
+:meth:`Terrain.forward`).
+
+Terrains here:
+
+* :class:`Plane` — a slope (the original's terrains);
+* :class:`Bumps` — seeded smooth bumps on a slope (amplitude, width, density), procedural
+  and elementwise, so each candidate of a batch may have its own field (``seed`` of the
+  batch's shape: domain randomisation);
+* :class:`HeightField` — a user array on a regular grid, bicubic (Catmull–Rom) with exact
+  normals.
 """
 
 from __future__ import annotations
 
 import abc
+import math
 
 import equinox as eqx
+import jax
 import jax.numpy as jnp
-from jaxtyping import Array, ArrayLike, Float
+import numpy as np
+from jaxtyping import Array, ArrayLike, Float, Int
 
 
 class Terrain(eqx.Module):
@@ -28,14 +46,41 @@ class Terrain(eqx.Module):
     def normal(self, x: Float[ArrayLike, "*s"], y: Float[ArrayLike, "*s"]) -> tuple[Array, Array, Array]:
         """Outward unit normal ``(n_x, n_y, n_z)``, each broadcastable to the shape of ``x``."""
 
+    def base_normal(self, x, y) -> tuple[Array, Array, Array]:
+        """Unit normal of the base plane (default: the terrain's own normal)."""
+        return self.normal(x, y)
+
+    def base_height(self, x, y) -> Array:
+        """Height of the base plane (default: the terrain's own height)."""
+        return self.height(x, y)
+
+    @property
+    def batch_shape(self) -> tuple[int, ...]:
+        """Batch shape of a family of terrains (one per candidate); ``()`` for one terrain."""
+        return ()
+
     def uphill(self, x, y) -> tuple[Array, Array, Array]:
-        """Unit tangent of the ground in the x-z plane pointing towards +x (the travel
+        """Unit tangent of the base plane in the x-z plane pointing towards +x (the travel
         direction): ``(n_z, 0, −n_x) / |·|``, component first."""
-        n = self.normal(x, y)
+        n = self.base_normal(x, y)
         shape = jnp.shape(x)
         tx, tz = jnp.broadcast_to(n[2], shape), jnp.broadcast_to(-n[0], shape)
         inv = 1.0 / jnp.sqrt(tx * tx + tz * tz)
         return tx * inv, jnp.zeros_like(tx), tz * inv
+
+    def forward(self, x, y, heading) -> tuple[Array, Array, Array]:
+        """Unit tangent of the base plane whose horizontal projection points along
+        ``heading`` (rad from +x, counter-clockwise seen from above), component first.
+
+        ``heading = 0`` is :meth:`uphill`.  The tangent is ``e − (e·n) n`` normalised, with
+        ``e = (cos ψ, sin ψ, 0)`` and ``n`` the base normal.
+        """
+        n = [jnp.broadcast_to(c, jnp.shape(x)) for c in self.base_normal(x, y)]
+        e = (math.cos(heading), math.sin(heading), 0.0)
+        en = e[0] * n[0] + e[1] * n[1]
+        t = [e[k] - en * n[k] for k in range(3)]
+        inv = 1.0 / jnp.sqrt(t[0] * t[0] + t[1] * t[1] + t[2] * t[2])
+        return t[0] * inv, t[1] * inv, t[2] * inv
 
 
 class Plane(Terrain):
@@ -60,3 +105,221 @@ class Plane(Terrain):
         s = self.slope
         inv = 1.0 / jnp.sqrt(1.0 + s * s)
         return -s * inv, jnp.zeros_like(s), inv
+
+
+def _scalar(name, x, minimum=None, positive=False):
+    """A float leaf that must be a finite scalar (checked when concrete)."""
+    x = jnp.asarray(x, dtype=jnp.result_type(float))
+    if x.shape != ():
+        raise ValueError(f"{name} must be a scalar, got shape {x.shape}")
+    if not isinstance(x, jax.core.Tracer):
+        v = float(x)
+        if not math.isfinite(v):
+            raise ValueError(f"{name} must be finite, got {v!r}")
+        if positive and not v > 0:
+            raise ValueError(f"{name} must be > 0, got {v!r}")
+        if minimum is not None and v < minimum:
+            raise ValueError(f"{name} must be >= {minimum:g}, got {v!r}")
+    return x
+
+
+# Integer hashing (lowbias32 by Chris Wellons' hash prospector): uint32 in, uint32 out.
+_M1, _M2 = np.uint32(0x7FEB352D), np.uint32(0x846CA68B)
+_KX, _KY, _KS = np.uint32(0x9E3779B1), np.uint32(0x85EBCA77), np.uint32(0xC2B2AE3D)
+
+
+def _mix(h):
+    h = h ^ (h >> 16)
+    h = h * _M1
+    h = h ^ (h >> 15)
+    h = h * _M2
+    return h ^ (h >> 16)
+
+
+def _unit_pair(h, dtype):
+    """Two uniforms in [0, 1) from the halves of a uint32 hash."""
+    scale = 1.0 / 65536.0
+    return (h >> 16).astype(dtype) * scale, (h & np.uint32(0xFFFF)).astype(dtype) * scale
+
+
+class Bumps(Terrain):
+    """Seeded smooth bumps on a plane of ``slope`` (rise per unit +x).
+
+    The ground is ``h(x, y) = slope·x + Σ_k a_k b(|p − c_k| / width)`` with the compact,
+    twice continuously differentiable bump ``b(r) = (1 − r²)³`` for ``r < 1`` (0 beyond).
+    Bump centres come from a square lattice of cell side ``2·width``: each cell holds a bump
+    with probability ``density``, centred uniformly inside the cell, of height ``a_k``
+    uniform in ``[H/2, H]``.  Every draw is an integer hash of (cell, ``seed``), so
+    the field is procedural (no table), identical on every run, and elementwise: a point
+    only sees the four cells nearest it (a bump reaches at most half a cell past its own).
+
+    Attributes:
+        slope: base-plane slope ratio (scalar).
+        bump_height: largest bump height H ≥ 0 (length units, scalar; argument ``height``).
+        bump_width: bump radius W > 0 (length units, scalar; argument ``width``); bumps are
+            2W across, one per (2W)² cell at density 1.
+        density: fraction of cells with a bump, in [0, 1] (scalar).
+        seed: which field (uint32): a scalar, or the candidates' batch shape ``(*batch)``
+            for one field per candidate.
+
+    The base plane is the slope.
+    """
+
+    slope: Float[Array, ""]
+    bump_height: Float[Array, ""]
+    bump_width: Float[Array, ""]
+    density: Float[Array, ""]
+    seed: Int[Array, " *batch"]
+
+    def __init__(self, height=0.05, width=0.5, density=0.5, seed=0, slope=0.0):
+        self.slope = _scalar("Bumps.slope", slope)
+        self.bump_height = _scalar("Bumps.height", height, minimum=0.0)
+        self.bump_width = _scalar("Bumps.width", width, positive=True)
+        self.density = _scalar("Bumps.density", density, minimum=0.0)
+        if not isinstance(self.density, jax.core.Tracer) and float(self.density) > 1.0:
+            raise ValueError(f"Bumps.density must be in [0, 1], got {float(self.density)!r}")
+        seed = jnp.asarray(seed)
+        if not jnp.issubdtype(seed.dtype, jnp.integer):
+            raise ValueError(f"Bumps.seed must be an integer or an integer array, got dtype {seed.dtype}")
+        self.seed = seed.astype(jnp.uint32)
+
+    def _field(self, x, y):
+        """Bump height and its gradient (h, h_x, h_y) at (x, y), without the slope."""
+        x, y = jnp.asarray(x), jnp.asarray(y)
+        f = x.dtype
+        w = self.bump_width.astype(f)
+        cell = 2.0 * w
+        inv_cell = 1.0 / cell
+        # The two nearest cells per axis: floor(x/c − ½) and the one after.
+        i0 = jnp.floor(x * inv_cell - 0.5).astype(jnp.int32)
+        j0 = jnp.floor(y * inv_cell - 0.5).astype(jnp.int32)
+        seed_h = self.seed * _KS
+        inv_w2 = 1.0 / (w * w)
+        h = hx = hy = 0.0
+        for di in (0, 1):
+            for dj in (0, 1):
+                i, j = i0 + di, j0 + dj
+                k = _mix((i.astype(jnp.uint32) * _KX) ^ (j.astype(jnp.uint32) * _KY) ^ seed_h)
+                u_x, u_y = _unit_pair(k, f)
+                u_on, u_a = _unit_pair(_mix(k ^ _KS), f)
+                cx = (i.astype(f) + u_x) * cell
+                cy = (j.astype(f) + u_y) * cell
+                amp = jnp.where(u_on < self.density.astype(f), self.bump_height.astype(f) * (0.5 + 0.5 * u_a), 0.0)
+                dx, dy = x - cx, y - cy
+                s = (dx * dx + dy * dy) * inv_w2
+                inside = s < 1.0
+                one_s = jnp.where(inside, 1.0 - s, 0.0)
+                g = amp * one_s * one_s  # a (1 − s)²
+                h = h + g * one_s
+                # d/dx a(1 − s)³ = −6 a (1 − s)² dx / W²
+                hx = hx - 6.0 * g * dx * inv_w2
+                hy = hy - 6.0 * g * dy * inv_w2
+        return h, hx, hy
+
+    def height(self, x, y):
+        h, _, _ = self._field(x, y)
+        return self.slope.astype(h.dtype) * jnp.asarray(x) + h
+
+    def normal(self, x, y):
+        _, hx, hy = self._field(x, y)
+        hx = hx + self.slope.astype(hx.dtype)
+        inv = jax.lax.rsqrt(1.0 + hx * hx + hy * hy)
+        return -hx * inv, -hy * inv, inv
+
+    def base_normal(self, x, y):
+        inv = 1.0 / jnp.sqrt(1.0 + self.slope * self.slope)
+        return -self.slope * inv, jnp.zeros_like(self.slope), inv
+
+    def base_height(self, x, y):
+        return self.slope * jnp.asarray(x)
+
+    @property
+    def batch_shape(self):
+        return tuple(self.seed.shape)
+
+
+class HeightField(Terrain):
+    """A user height array on a regular grid, interpolated bicubically (Catmull–Rom).
+
+    ``heights[i, j]`` is the ground at ``(x0 + i·dx, y0 + j·dy)``.  Between samples the
+    surface is the Catmull–Rom bicubic (it passes through the samples and is continuously
+    differentiable, so the normal is continuous); the normal is its exact gradient's.
+    Outside the grid the edge samples extend (clamped indices).  The base plane is z = 0
+    with +x uphill.
+
+    Attributes:
+        heights: (nx, ny) samples, nx, ny ≥ 2, finite (length units).
+        origin: (x0, y0) of sample [0, 0].  spacing: (dx, dy) > 0.
+    """
+
+    heights: Float[Array, "nx ny"]
+    origin: tuple[float, float] = eqx.field(static=True)
+    spacing: tuple[float, float] = eqx.field(static=True)
+
+    def __init__(self, heights, origin=(0.0, 0.0), spacing=(1.0, 1.0)):
+        arr = np.asarray(heights, dtype=float)
+        if arr.ndim != 2:
+            raise ValueError(f"HeightField.heights must be a 2-D array (nx, ny), got rank {arr.ndim}")
+        if min(arr.shape) < 2:
+            raise ValueError(f"HeightField.heights needs at least 2 samples per axis, got shape {arr.shape}")
+        if not np.all(np.isfinite(arr)):
+            i, j = np.argwhere(~np.isfinite(arr))[0]
+            raise ValueError(f"HeightField.heights[{i}, {j}] is not finite: {arr[i, j]!r}")
+        origin = tuple(float(v) for v in origin)
+        spacing = tuple(float(v) for v in spacing)
+        if len(origin) != 2 or not all(math.isfinite(v) for v in origin):
+            raise ValueError(f"HeightField.origin must be two finite numbers, got {origin!r}")
+        if len(spacing) != 2 or not all(math.isfinite(v) and v > 0 for v in spacing):
+            raise ValueError(f"HeightField.spacing must be two positive numbers, got {spacing!r}")
+        self.heights = jnp.asarray(arr, dtype=jnp.result_type(float))
+        self.origin, self.spacing = origin, spacing
+
+    def _surface(self, x, y):
+        """(h, h_x, h_y) of the bicubic at (x, y)."""
+        x, y = jnp.asarray(x), jnp.asarray(y)
+        f = x.dtype
+        nx, ny = self.heights.shape
+        grid = self.heights.astype(f).ravel()
+        u = (x - self.origin[0]) / self.spacing[0]
+        v = (y - self.origin[1]) / self.spacing[1]
+        # Clamp to the grid (edges extend), then split into cell index and fraction.
+        u = jnp.clip(u, 0.0, nx - 1.0)
+        v = jnp.clip(v, 0.0, ny - 1.0)
+        iu = jnp.clip(jnp.floor(u), 0, nx - 2).astype(jnp.int32)
+        iv = jnp.clip(jnp.floor(v), 0, ny - 2).astype(jnp.int32)
+        s, t = u - iu.astype(f), v - iv.astype(f)
+        ws, dws = _catmull_rom(s)
+        wt, dwt = _catmull_rom(t)
+        h = hu = hv = 0.0
+        for a in range(4):
+            ia = jnp.clip(iu + (a - 1), 0, nx - 1)
+            for b in range(4):
+                ib = jnp.clip(iv + (b - 1), 0, ny - 1)
+                z = grid[ia * ny + ib]
+                h = h + ws[a] * wt[b] * z
+                hu = hu + dws[a] * wt[b] * z
+                hv = hv + ws[a] * dwt[b] * z
+        return h, hu / self.spacing[0], hv / self.spacing[1]
+
+    def height(self, x, y):
+        return self._surface(x, y)[0]
+
+    def normal(self, x, y):
+        _, hx, hy = self._surface(x, y)
+        inv = jax.lax.rsqrt(1.0 + hx * hx + hy * hy)
+        return -hx * inv, -hy * inv, inv
+
+    def base_normal(self, x, y):
+        return 0.0, 0.0, 1.0
+
+    def base_height(self, x, y):
+        return jnp.zeros_like(jnp.asarray(x))
+
+
+
+def _catmull_rom(s):
+    """Catmull–Rom weights of samples −1, 0, 1, 2 at fraction ``s`` and their s-derivatives."""
+    s2, s3 = s * s, s * s * s
+    w = [0.5 * (-s3 + 2 * s2 - s), 0.5 * (3 * s3 - 5 * s2 + 2), 0.5 * (-3 * s3 + 4 * s2 + s), 0.5 * (s3 - s2)]
+    dw = [0.5 * (-3 * s2 + 4 * s - 1), 0.5 * (9 * s2 - 10 * s), 0.5 * (-9 * s2 + 8 * s + 1), 0.5 * (3 * s2 - 2 * s)]
+    return w, dw

@@ -12,6 +12,7 @@ import jax.numpy as jnp
 
 from ..model.state import State, broadcast_state
 from ..model.system import System
+from ..model.terrain import Plane
 from . import algebra as al
 from .params import Params
 
@@ -100,7 +101,9 @@ def initial_state(
 ) -> State:
     """The straight worm lying along +x on the terrain at (x, 0), ``clearance`` above it.
 
-    On a sloped plane the body is pitched to lie flat on the slope.  ``q``, ``qd`` (nj, *batch)
+    It lies on the terrain's base plane (:meth:`~snakejax.model.terrain.Terrain.base_normal`),
+    lifted by the terrain's :meth:`~snakejax.model.terrain.Terrain.relief` so that it never
+    starts inside a bump.  On a sloped plane the body is pitched to lie flat on the slope.  ``q``, ``qd`` (nj, *batch)
     and ``vel`` (6, *batch) override the zero joint angles, rates and base velocity (a
     (nj,) or (6,) vector is shared by the batch).  The friction anchors start at the contact
     points.  Returns a :class:`State` of batch shape ``batch_shape``.
@@ -111,9 +114,9 @@ def initial_state(
     terrain = system.terrain
     x = jnp.asarray(x, f)
     zero = jnp.zeros((), f)
-    n = [jnp.asarray(c, f) for c in terrain.normal(x, zero)]
+    n = [jnp.asarray(c, f) for c in terrain.base_normal(x, zero)]
     t = terrain.uphill(x, zero)
-    ground = [x, zero, jnp.asarray(terrain.height(x, zero), f)]
+    ground = [x, zero, jnp.asarray(terrain.base_height(x, zero), f)]
     pos = jnp.stack([ground[k] + n[k] * (a / 2 + clearance) for k in range(3)])
     # Pitch the base so its +x axis lies along the uphill tangent: rotation about +y by -atan(t_z/t_x).
     pitch = -jnp.arctan2(t[2], t[0])
@@ -123,8 +126,9 @@ def initial_state(
         pos=pos, quat=quat, vel=jnp.zeros(6, f), q=jnp.zeros(nj, f), qd=jnp.zeros(nj, f),
         anchor=jnp.zeros((3, nb, P), f), time=zero,
     )
+    # A family of terrains (one per candidate) gives every candidate its own start.
+    batch_shape = jnp.broadcast_shapes(tuple(batch_shape), terrain.batch_shape)
     state = broadcast_state(one, batch_shape)
-    batch_shape = state.batch_shape
     for name, arr, lead in (("q", q, nj), ("qd", qd, nj), ("vel", vel, 6)):
         if arr is None:
             continue
@@ -141,6 +145,14 @@ def initial_state(
         state = State(**{**_fields(state), name: arr})
     kin = forward_kinematics(system, state)
     pts = point_positions(Params(system, len(batch_shape)), kin)
+    if not isinstance(terrain, Plane):
+        # Lift the worm along the base normal until no contact point is below the relief.
+        gap = al.lead_reduce(jnp.maximum, terrain.height(pts[0], pts[1]) - pts[2], (0, 1))
+        lift = jnp.maximum(gap, 0.0) / n[2]
+        shift = [jnp.broadcast_to(n[k] * lift, batch_shape) for k in range(3)]
+        pos = jnp.stack([state.pos[k] + shift[k] for k in range(3)])
+        pts = [p + s for p, s in zip(pts, shift, strict=True)]
+        state = State(**{**_fields(state), "pos": pos})
     return State(**{**_fields(state), "anchor": jnp.stack(pts)})
 
 

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import math
+
 import jax.numpy as jnp
 from jaxtyping import Array, Float
 
@@ -16,6 +18,23 @@ def com_of(prm: Params, kin: Kinematics) -> list:
     """Whole-body centre of mass from kinematics: three ``(*batch)`` arrays (world, length)."""
     mcol, tot = prm.mass_col()
     return [al.lead_reduce(jnp.add, mcol * kin.pst[a], (0,)) / tot for a in range(3)]
+
+
+def body_direction(kin: Kinematics) -> tuple[Float[Array, " *batch"], Float[Array, " *batch"]]:
+    """The body's horizontal direction ``Σ_i (y_i,y, −y_i,x)``, whose angle is its heading
+    (not normalised): each segment's hinge axis (local +y) turned −90° about the vertical.
+
+    Unlike the segments' +x axes, the hinge axes stay horizontal however far the body pitches
+    (a curled-up worm still has a heading), and they turn with every yaw joint.
+    """
+    return al.lead_reduce(jnp.add, kin.Rst[1][1], (0,)), al.neg(al.lead_reduce(jnp.add, kin.Rst[0][1], (0,)))
+
+
+def heading_error(direction, heading: float) -> Float[Array, " *batch"]:
+    """Angle from the target ``heading`` to a horizontal ``direction`` (dx, dy), in (−π, π] (rad)."""
+    c, s = math.cos(heading), math.sin(heading)
+    dx, dy = direction
+    return jnp.arctan2(c * dy - s * dx, c * dx + s * dy)
 
 
 def _kin(system, state):

@@ -4,8 +4,15 @@ For one controller, :func:`rollout` runs the march/pause gait (:mod:`snakejax.co
 straight worm resting on the terrain until ``n_cycles`` cycles are complete and measures:
 
 * **distance** — advance of the body's centre of mass (all segments, mass-weighted) along
-  the terrain's uphill direction at the start point (``Terrain.uphill``: +x on flat
+  the target heading in the terrain's base plane at the start point
+  (``Terrain.forward``; heading 0, the original's objective, is ``Terrain.uphill``: +x on flat
   ground, up the slope on a plane), from t = 0 to the end of the last cycle (length units).
+* **lateral_drift** — the same displacement across the target heading (base plane, positive
+  to the left), and **heading_error** — the body's heading when the last cycle ended
+  (:func:`snakejax.physics.quantities.body_direction`) minus the target, wrapped to (−π, π] (rad).
+* **pause_bend** — the largest joint angle at the end of any pause of the window (rad): how
+  straight the pause controller left the body before the next march (the original's
+  worry once joints turn).
 * **time** — the duration of those cycles on the simulation clock ``State.time`` (s); it
   varies with the pauses under hard switching.
 * **speed** = distance / time (length/s), and **body_lengths_per_s** = speed / body length.
@@ -45,7 +52,7 @@ from ..model.system import System
 from ..physics import algebra as al
 from ..physics.kinematics import Kinematics, initial_state
 from ..physics.params import Params
-from ..physics.quantities import com_of
+from ..physics.quantities import body_direction, com_of, heading_error
 from ..physics.simulate import Policy, as_dt, check_steps, run
 
 
@@ -59,6 +66,8 @@ class ObjectiveConfig:
         roll_threshold: a segment rolled past this (rad) means the worm fell (default 60°).
         roll_width: sigmoid width of the surrogate's fall gate, in roll angle (rad).
         fall_penalty: surrogate value of a fallen worm (length/s, >= 0); 0 matches ``score``.
+        heading: target direction of travel (rad from +x, counter-clockwise seen from
+            above); 0 is the original's objective.
     """
 
     gait: GaitConfig = GaitConfig()
@@ -66,6 +75,7 @@ class ObjectiveConfig:
     roll_threshold: float = math.radians(60.0)
     roll_width: float = math.radians(5.0)
     fall_penalty: float = 0.0
+    heading: float = 0.0
 
     def __post_init__(self):
         if not isinstance(self.gait, GaitConfig):
@@ -78,6 +88,8 @@ class ObjectiveConfig:
             raise ValueError(f"ObjectiveConfig.roll_width must be positive, got {self.roll_width!r}")
         if not (math.isfinite(self.fall_penalty) and self.fall_penalty >= 0):
             raise ValueError(f"ObjectiveConfig.fall_penalty must be finite and >= 0, got {self.fall_penalty!r}")
+        if not (isinstance(self.heading, (int, float)) and math.isfinite(self.heading)):
+            raise ValueError(f"ObjectiveConfig.heading must be a finite angle in rad, got {self.heading!r}")
 
     @property
     def max_time(self) -> float:
@@ -110,6 +122,8 @@ class MonitorCarry(eqx.Module):
         max_roll_sin: (*batch) worst ``sin(roll)`` so far in the measured window.
         end_com: (3, *batch) centre of mass when the last cycle ended (valid once ``done``).
         end_time: (*batch) time when the last cycle ended (s).
+        end_direction: (2, *batch) :func:`~snakejax.physics.quantities.body_direction` when the last cycle ended.
+        pause_bend: (*batch) largest ``|q_j|`` at the end of a pause so far (rad).
         done: (*batch) bool, the ``n_cycles``-th cycle has ended.
     """
 
@@ -117,6 +131,8 @@ class MonitorCarry(eqx.Module):
     max_roll_sin: Float[Array, " *batch"]
     end_com: Float[Array, " 3 *batch"]
     end_time: Float[Array, " *batch"]
+    end_direction: Float[Array, " 2 *batch"]
+    pause_bend: Float[Array, " *batch"]
     done: Bool[Array, " *batch"]
 
 
@@ -138,6 +154,8 @@ class ObjectiveMonitor(Policy):
             max_roll_sin=jnp.zeros(b, f),
             end_com=jnp.zeros((3,) + b, f),
             end_time=jnp.zeros(b, f),
+            end_direction=jnp.zeros((2,) + b, f),
+            pause_bend=jnp.zeros(b, f),
             done=jnp.zeros(b, bool),
         )
 
@@ -153,6 +171,10 @@ class ObjectiveMonitor(Policy):
             max_roll_sin=jnp.where(carry.done, carry.max_roll_sin, jnp.maximum(carry.max_roll_sin, roll)),
             end_com=jnp.where(finishing, jnp.stack(com_of(prm, kin)), carry.end_com),
             end_time=jnp.where(finishing, t, carry.end_time),
+            end_direction=jnp.where(finishing, jnp.stack(body_direction(kin)), carry.end_direction),
+            pause_bend=jnp.where((g.cycles > carry.gait.cycles) & ~carry.done,
+                                 jnp.maximum(carry.pause_bend, al.lead_reduce(jnp.maximum, jnp.abs(state.q), (0,))),
+                                 carry.pause_bend),
             done=done,
         )
         return tau, new
@@ -169,6 +191,11 @@ class Outcome(eqx.Module):
         distance: forward COM advance (length units); NaN if blew up.
         time: measured duration (s); the blow-up time if the run blew up.
         max_roll: worst segment roll in the window (rad).
+        lateral_drift: COM displacement across the target heading, positive to the left
+            (length units); NaN if blew up.
+        heading_error: body heading at the end of the window minus the target, in
+            (−π, π] (rad); NaN if blew up.
+        pause_bend: largest joint angle at the end of a pause in the window (rad).
         fell: bool, ``max_roll > roll_threshold``.
         blew_up: bool, the simulation failed inside the measured window.
         completed: bool, all ``n_cycles`` cycles ended within the horizon.
@@ -181,6 +208,9 @@ class Outcome(eqx.Module):
     distance: Float[Array, " *batch"]
     time: Float[Array, " *batch"]
     max_roll: Float[Array, " *batch"]
+    lateral_drift: Float[Array, " *batch"]
+    heading_error: Float[Array, " *batch"]
+    pause_bend: Float[Array, " *batch"]
     fell: Bool[Array, " *batch"]
     blew_up: Bool[Array, " *batch"]
     completed: Bool[Array, " *batch"]
@@ -280,29 +310,45 @@ def rollout(
     check_steps(total, stride)
     prm = Params(system, len(batch))
     dt = as_dt(dt, f, batch)
-    gait = MarchPause(controller=layout.unflatten(theta), muscle_map=system.muscle_map, config=config.gait)
+    gait = MarchPause(controller=layout.unflatten(theta, heading=config.heading), muscle_map=system.muscle_map, config=config.gait)
     monitor = ObjectiveMonitor(gait=gait, system=system, n_cycles=config.n_cycles)
     # Everything measured is in the monitor's carry; records are only for pictures.
     (final, carry, blew, t_bad, _), records = run(prm, state, monitor, monitor.init(state), dt, total, stride,
                                                   remat, unroll)
     start_com = jnp.stack(com_of(prm, Kinematics(prm, state)))
-    uphill = jnp.stack([jnp.broadcast_to(c, batch) for c in system.terrain.uphill(start_com[0], start_com[1])])
+    terrain = system.terrain
+    if config.heading == 0.0:
+        ahead = terrain.uphill(start_com[0], start_com[1])
+    else:
+        ahead = terrain.forward(start_com[0], start_com[1], config.heading)
+    ahead = jnp.stack([jnp.broadcast_to(c, batch) for c in ahead])
+    # Across: base normal × ahead (in the base plane, to the left of the heading).
+    n = [jnp.broadcast_to(c, batch) for c in terrain.base_normal(start_com[0], start_com[1])]
+    left = jnp.stack(al.cross(n, list(ahead)))
     completed = carry.done
-    end_com = jnp.where(completed, carry.end_com, jnp.stack(com_of(prm, Kinematics(prm, final))))
+    final_kin = Kinematics(prm, final)
+    end_com = jnp.where(completed, carry.end_com, jnp.stack(com_of(prm, final_kin)))
     end_time = jnp.where(completed, carry.end_time, final.time)
-    distance = al.lead_reduce(jnp.add, (end_com - start_com) * uphill, (0,))
+    end_dir = jnp.where(completed, carry.end_direction, jnp.stack(body_direction(final_kin)))
+    move = end_com - start_com
+    distance = al.lead_reduce(jnp.add, move * ahead, (0,))
+    drift = al.lead_reduce(jnp.add, move * left, (0,))
     outcome = score_outcome(system, config, distance, end_time - state.time, carry.max_roll_sin, completed,
-                            blew, t_bad, carry.end_time, state.time)
+                            blew, t_bad, carry.end_time, state.time,
+                            lateral_drift=drift, heading_err=heading_error(end_dir, config.heading),
+                            pause_bend=carry.pause_bend)
     return outcome if record_every is None else (outcome, records)
 
 
 def score_outcome(system: System, config: ObjectiveConfig, distance, elapsed, max_sin, completed, blew, t_bad,
-                  window_end, t0) -> Outcome:
+                  window_end, t0, lateral_drift=None, heading_err=None, pause_bend=None) -> Outcome:
     """The scoring rule (elementwise over the batch).
 
     ``distance`` along the uphill direction over the ``elapsed`` measured time, the worst
     ``sin(roll)`` of the window, whether all cycles ``completed``, and the simulator's blow-up
-    flag and time; ``window_end`` is when the last cycle ended and ``t0`` the start time.
+    flag and time; ``window_end`` is when the last cycle ended and ``t0`` the start time;
+    ``lateral_drift`` and ``heading_err`` (default 0; NaN if blew up) and ``pause_bend``
+    (default 0) are passed through.
     """
     f = system.dtype
     # A blow-up after the window closed does not spoil the measurement.
@@ -320,6 +366,9 @@ def score_outcome(system: System, config: ObjectiveConfig, distance, elapsed, ma
         distance=jnp.where(blew_up, nan, distance),
         time=jnp.where(blew_up, t_bad - t0, elapsed),
         max_roll=roll_angle(max_sin),
+        lateral_drift=jnp.where(blew_up, nan, zero if lateral_drift is None else lateral_drift),
+        heading_error=jnp.where(blew_up, nan, zero if heading_err is None else heading_err),
+        pause_bend=jnp.broadcast_to(zero if pause_bend is None else pause_bend, jnp.shape(speed)),
         fell=fell,
         blew_up=blew_up,
         completed=completed,

@@ -42,10 +42,10 @@ def learning_curve(history: list[dict], path=None):
 
 
 def control_functions(theta, layout: ControllerLayout, path=None):
-    """Each muscle's torque τ_k(t) over one period."""
+    """Each muscle's open-loop torque τ_k(t) over one period (steering feedback not shown)."""
     plt = _mpl()
     ctrl = layout.unflatten(jnp.asarray(theta, jnp.float32))
-    T = float(theta[-1])
+    T = float(theta[layout.period_index])
     t = np.linspace(0.0, T, 400)
     tau = np.asarray(jax.vmap(ctrl.muscle_torques)(jnp.asarray(t, jnp.float32)))
     fig, ax = plt.subplots(figsize=(6.5, 4))
