@@ -36,6 +36,7 @@ def main() -> None:
     from snakejax.control.controller import ControllerLayout
     from snakejax.model.spec import WormSpec
     from snakejax.model.system import ContactParams
+    from snakejax.model.terrain import Plane as sj_Plane
     from snakejax.physics import algebra
     from snakejax.task.evaluate import DEFAULT_DT, compiled_evaluator, default_chunk, evaluate
     from snakejax.task.objective import ObjectiveConfig, horizon_steps
@@ -51,7 +52,8 @@ def main() -> None:
     f = jnp.result_type(float)
     fn = compiled_evaluator(WormSpec(), layout, ObjectiveConfig(), n_steps, jnp.dtype(f).name, fast_math)
     t0 = time.perf_counter()
-    fn.lower(jnp.asarray(batches[0][:chunk], f), jnp.asarray(0.0, f), ContactParams(), jnp.asarray(dt, f)).compile()
+    fn.lower(jnp.asarray(batches[0][:chunk], f), jnp.zeros(chunk, jnp.uint32), sj_Plane(args.slope), ContactParams(),
+             jnp.asarray(dt, f)).compile()
     compile_s = time.perf_counter() - t0
     times, outs = [], []
     for th in batches:

@@ -24,6 +24,7 @@ import dataclasses
 import hashlib
 import inspect
 import json
+import math
 import os
 import pathlib
 import sys
@@ -38,6 +39,7 @@ from .control.files import save_controller
 from .control.gait import GaitConfig
 from .model.spec import WormSpec
 from .model.system import ContactParams
+from .model.terrain import make_terrain
 from .search import anneal
 from .task.evaluate import DEFAULT_DT, evaluate
 from .task.objective import ObjectiveConfig, horizon_steps
@@ -105,11 +107,20 @@ class TrainConfig:
     max_pause: float = GaitConfig.max_pause
     n_cycles: int = ObjectiveConfig.n_cycles
     dtype: str = "float32"
+    terrain: str = "flat"
+    bump_height: float = 0.05
+    bump_width: float = 0.5
+    bump_density: float = 0.5
+    terrains: int = 1
+    terrain_seed: int = 0
+    joints: str = "pitch"
+    steer: bool = False
+    heading_deg: float = 0.0
 
     def __post_init__(self):
         if self.strategy not in STRATEGIES:
             raise ValueError(f"strategy must be one of {sorted(STRATEGIES)}, got {self.strategy!r}")
-        for name in ("population", "iterations", "n_nodes", "n_cycles", "replicas"):
+        for name in ("population", "iterations", "n_nodes", "n_cycles", "replicas", "terrains"):
             v = getattr(self, name)
             if not isinstance(v, int) or v < 1:
                 raise ValueError(f"{name} must be a positive integer, got {v!r}")
@@ -129,6 +140,28 @@ class TrainConfig:
         if self.dtype not in ("float32", "float64"):
             raise ValueError(f"dtype must be float32 or float64, got {self.dtype!r}")
         self.anneal_config()  # range checks of the annealing hyperparameters
+        for slope in self.slopes:
+            self.terrain_for(slope)  # range checks of the terrain options
+        if self.terrains > 1 and self.terrain != "bumps":
+            raise ValueError(f"terrains={self.terrains} needs terrain 'bumps' (a plane has one field)")
+        spec = self.worm_spec()
+        if self.steer and not spec.yaw_muscles:
+            raise ValueError("steer needs yaw joints to steer with (joints 'pitch-yaw')")
+        if not math.isfinite(self.heading_deg):
+            raise ValueError(f"heading_deg must be finite, got {self.heading_deg!r}")
+
+    def terrain_for(self, slope: float):
+        """The terrain of one training slope (seeded bumps start at ``terrain_seed``)."""
+        kind = "slope" if (self.terrain == "flat" and slope != 0.0) else self.terrain
+        return make_terrain(kind, slope, self.bump_height, self.bump_width, self.bump_density, self.terrain_seed)
+
+    def worm_spec(self) -> WormSpec:
+        """The worm of ``joints``: the original (``"pitch"``) or :meth:`WormSpec.pitch_yaw`."""
+        if self.joints == "pitch":
+            return WormSpec()
+        if self.joints == "pitch-yaw":
+            return WormSpec.pitch_yaw()
+        raise ValueError(f"joints must be 'pitch' or 'pitch-yaw', got {self.joints!r}")
 
     @property
     def slopes(self) -> tuple[float, ...]:
@@ -136,8 +169,9 @@ class TrainConfig:
         return (float(self.slope), *(float(x) for x in self.extra_slopes))
 
     def objective(self) -> ObjectiveConfig:
-        """The objective: ``n_cycles`` march/pause cycles with this run's timing."""
-        return ObjectiveConfig(gait=GaitConfig(march_time=self.march_time, max_pause=self.max_pause), n_cycles=self.n_cycles)
+        """The objective: ``n_cycles`` march/pause cycles with this run's timing, along ``heading_deg``."""
+        return ObjectiveConfig(gait=GaitConfig(march_time=self.march_time, max_pause=self.max_pause),
+                               n_cycles=self.n_cycles, heading=math.radians(self.heading_deg))
 
     def anneal_config(self) -> anneal.AnnealConfig:
         return anneal.AnnealConfig(
@@ -150,7 +184,9 @@ class TrainConfig:
         )
 
     def digest(self) -> str:
-        return hashlib.sha256(json.dumps(dataclasses.asdict(self), sort_keys=True).encode()).hexdigest()[:16]
+        # Fields added after a run folder was written do not change its digest at their defaults.
+        d = {k: v for k, v in dataclasses.asdict(self).items() if not (k in _LATER_FIELDS and v == _LATER_FIELDS[k])}
+        return hashlib.sha256(json.dumps(d, sort_keys=True).encode()).hexdigest()[:16]
 
     @classmethod
     def from_json(cls, path) -> TrainConfig:
@@ -169,13 +205,19 @@ class TrainConfig:
         return cls(**d)
 
 
+_LATER_FIELDS = {f.name: f.default for f in dataclasses.fields(TrainConfig)
+                 if f.name in ("terrain", "bump_height", "bump_width", "bump_density", "terrains", "terrain_seed",
+                               "joints", "steer", "heading_deg")}
+
+
 class Trainer:
     """Runs annealing on the worm, one jitted ask/tell per iteration, with checkpoints."""
 
     def __init__(self, config: TrainConfig, spec: WormSpec | None = None):
         self.config = config
-        self.spec = WormSpec() if spec is None else spec
-        self.layout = ControllerLayout(n_muscles=self.spec.n_muscles, n_nodes=config.n_nodes)
+        self.spec = config.worm_spec() if spec is None else spec
+        steer = self.spec.yaw_muscles if config.steer else ()
+        self.layout = ControllerLayout(n_muscles=self.spec.n_muscles, n_nodes=config.n_nodes, steer_muscles=steer)
         self.objective = config.objective()
         self.n_steps = horizon_steps(self.objective, config.dt)
         lo, hi = self.layout.bounds()
@@ -190,8 +232,8 @@ class Trainer:
 
     @property
     def steps_per_candidate(self) -> int:
-        """Simulated steps spent on one candidate: horizon × replicas × slopes."""
-        return self.n_steps * self.config.replicas * len(self.config.slopes)
+        """Simulated steps spent on one candidate: horizon × replicas × slopes × terrains."""
+        return self.n_steps * self.config.replicas * len(self.config.slopes) * self.config.terrains
 
     def init_state(self) -> anneal.AnnealState:
         return self.strategy.init(anneal.init_key(self.key), self.acfg)
@@ -205,7 +247,9 @@ class Trainer:
         nudged by ``replica_noise`` (Gaussian, relative to each box side; the nudges are
         drawn from (seed, iteration), so resumes repeat them) and the R scores are averaged:
         an estimate of the *expected* speed under the rollouts' chaos, which a single
-        chaotic rollout overstates for the lucky candidates a search selects.
+        chaotic rollout overstates for the lucky candidates a search selects.  With
+        ``terrains = K > 1`` (bumps) every copy is scored on K seeded fields and averaged
+        (domain randomisation), valid only if valid on all.
         """
         theta = np.clip(np.asarray(population, np.float64), *self.layout.bounds())
         K, R = theta.shape[0], self.config.replicas
@@ -219,7 +263,8 @@ class Trainer:
             out = evaluate(
                 theta,
                 spec=self.spec,
-                slope=slope,
+                terrain=self.config.terrain_for(slope),
+                terrains=self.config.terrains,
                 friction=self.config.friction,
                 dt=self.config.dt,
                 config=self.objective,
@@ -227,8 +272,11 @@ class Trainer:
                 dtype=self.config.dtype,
                 n_steps=self.n_steps,
             )
-            scores.append(np.asarray(out.score, np.float64))
-            valid.append(np.asarray(out.valid))
+            sc, ok = np.asarray(out.score, np.float64), np.asarray(out.valid)
+            if self.config.terrains > 1:  # (R·K, n_terrains): mean over the fields
+                sc, ok = sc.mean(-1), ok.all(-1)
+            scores.append(sc)
+            valid.append(ok)
         scores, valid = np.stack(scores), np.stack(valid)  # (n_slopes, R·K)
         agg = scores.mean(0) if self.config.aggregate == "mean" else scores.min(0)
         agg, ok = agg.reshape(R, K), valid.all(0).reshape(R, K)

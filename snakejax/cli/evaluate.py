@@ -1,11 +1,16 @@
 """``snakejax evaluate``: score one controller with the original's objective.
 
     snakejax evaluate --controller lee2009|PATH.json [--slope S] [--friction MU] [--dt DT]
-        [--nudges K [--nudge-scale 1e-6] [--nudge-seed 0]] [--json]
+        [--terrain flat|slope|bumps --bump-height H --bump-width W --terrain-seed S --terrains K]
+        [--heading DEG] [--nudges K [--nudge-scale 1e-6] [--nudge-seed 0]] [--json]
 
 Prints the score and diagnostics; with ``--json``, exactly one JSON object on stdout with
-the keys ``controller, slope, friction, dt, n_steps, score, speed, body_lengths_per_s,
-distance, time, max_roll_deg, fell, blew_up, completed`` (speed in length units/s).  A run
+the keys ``controller, terrain, slope, friction, dt, n_steps, score, speed,
+body_lengths_per_s, distance, time, max_roll_deg, lateral_drift, heading_error_deg,
+pause_bend_deg, fell, blew_up, completed`` (speed in length units/s, drift in length units,
+positive to the left of the heading).  With ``--terrains K`` (bump fields) these are means
+over the K fields and ``"terrains"`` holds the per-field spread and the fraction of fields
+whose final heading stays within 10° of the target.  A run
 that blew up prints ``blew_up: true`` with ``score``, ``speed``, ``body_lengths_per_s`` and
 ``distance`` as ``null`` and exits with status 1.  Bad input (unknown preset, missing or
 corrupt file, invalid numbers) exits with status 2 and a message on stderr.
@@ -26,11 +31,12 @@ import math
 import numpy as np
 
 from ..task.evaluate import DEFAULT_DT
+from .options import add_terrain_arguments, heading_from_args, terrain_from_args, terrain_label
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--controller", required=True, help="preset name (lee2009) or path to a controller JSON file")
-    parser.add_argument("--slope", type=float, default=0.0, help="plane slope ratio, rise per unit length (default 0)")
+    add_terrain_arguments(parser)
     parser.add_argument("--friction", type=float, default=None, help="Coulomb friction coefficient (default 1.0)")
     parser.add_argument("--dt", type=float, default=DEFAULT_DT, help=f"simulation step in s (default {DEFAULT_DT:g})")
     parser.add_argument("--nudges", type=int, default=0,
@@ -48,10 +54,9 @@ def run(args: argparse.Namespace) -> int:
     from ..task.objective import ObjectiveConfig, horizon_steps
 
     saved = resolve_controller(args.controller)
-    for name in ("slope", "dt"):
-        v = getattr(args, name)
-        if not math.isfinite(v):
-            raise ValueError(f"--{name} must be finite, got {v!r}")
+    if not math.isfinite(args.dt):
+        raise ValueError(f"--dt must be finite, got {args.dt!r}")
+    terrain = terrain_from_args(args)
     if args.dt <= 0:
         raise ValueError(f"--dt must be positive, got {args.dt!r}")
     if args.friction is not None and not (math.isfinite(args.friction) and args.friction >= 0):
@@ -61,19 +66,16 @@ def run(args: argparse.Namespace) -> int:
     if not (math.isfinite(args.nudge_scale) and args.nudge_scale > 0):
         raise ValueError(f"--nudge-scale must be positive and finite, got {args.nudge_scale!r}")
     friction = float(ContactParams().friction) if args.friction is None else args.friction
-    config = ObjectiveConfig()
-    outcome = evaluate(
-        saved.params,
-        spec=saved.spec,
-        layout=saved.layout,
-        slope=args.slope,
-        friction=friction,
-        dt=args.dt,
-        config=config,
-    )
-    rec = as_records(outcome)[0]
+    config = ObjectiveConfig(heading=heading_from_args(args))
+    K = args.terrains
+    ground = dict(terrain=terrain, terrains=K, friction=friction, dt=args.dt, config=config)
+    outcome = evaluate(saved.params, spec=saved.spec, layout=saved.layout, **ground)
+    recs = as_records(outcome) if K > 1 else as_records(outcome)[:1]
+    rec = _mean_record(recs)
     result = {
         "controller": saved.name,
+        "terrain": terrain_label(args),
+        "heading_deg": args.heading,
         "slope": args.slope,
         "friction": friction,
         "dt": args.dt,
@@ -84,22 +86,37 @@ def run(args: argparse.Namespace) -> int:
         "distance": rec["distance"],
         "time": rec["time"],
         "max_roll_deg": None if rec["max_roll"] is None else float(np.degrees(rec["max_roll"])),
+        "lateral_drift": rec["lateral_drift"],
+        "heading_error_deg": None if rec["heading_error"] is None else float(np.degrees(rec["heading_error"])),
+        "pause_bend_deg": None if rec["pause_bend"] is None else float(np.degrees(rec["pause_bend"])),
         "fell": rec["fell"],
         "blew_up": rec["blew_up"],
         "completed": rec["completed"],
     }
+    if K > 1:
+        ok = [r for r in recs if not r["blew_up"]]
+        sc = np.asarray([r["score"] for r in ok], float)
+        he = np.degrees(np.asarray([r["heading_error"] for r in ok], float))
+        result["terrains"] = {
+            "count": K, "first_seed": args.terrain_seed, "blew_up": K - len(ok), "fell": sum(r["fell"] for r in ok),
+            "score_mean": float(sc.mean()) if sc.size else None, "score_std": float(sc.std()) if sc.size else None,
+            "heading_error_deg_std": float(he.std()) if he.size else None,
+            "within_10deg": float(np.mean(np.abs(he) <= 10.0)) if he.size else None,
+        }
     if args.nudges:
         lo, hi = saved.layout.bounds()
         rng = np.random.default_rng(args.nudge_seed)
         theta = np.asarray(saved.params, float)
         copies = np.clip(theta + args.nudge_scale * (hi - lo) * rng.standard_normal((args.nudges, theta.size)), lo, hi)
-        nudged = evaluate(copies, spec=saved.spec, layout=saved.layout, slope=args.slope, friction=friction,
-                          dt=args.dt, config=config)
-        ok = ~np.asarray(nudged.blew_up)
-        sc = np.asarray(nudged.score, float)[ok]
+        nudged = evaluate(copies, spec=saved.spec, layout=saved.layout, **ground)
+        blew, sc_all, fell = (np.asarray(x) for x in (nudged.blew_up, nudged.score, nudged.fell))
+        if K > 1:  # a copy's score is its mean over the fields
+            blew, sc_all, fell = blew.any(-1), sc_all.mean(-1), fell.any(-1)
+        ok = ~blew
+        sc = np.asarray(sc_all, float)[ok]
         result["nudged"] = {
             "count": int(args.nudges), "scale": args.nudge_scale, "seed": args.nudge_seed,
-            "blew_up": int((~ok).sum()), "fell": int(np.asarray(nudged.fell)[ok].sum()),
+            "blew_up": int((~ok).sum()), "fell": int(fell[ok].sum()),
             "mean": float(sc.mean()) if sc.size else None, "std": float(sc.std()) if sc.size else None,
             "median": float(np.median(sc)) if sc.size else None,
             "min": float(sc.min()) if sc.size else None, "max": float(sc.max()) if sc.size else None,
@@ -107,7 +124,7 @@ def run(args: argparse.Namespace) -> int:
     if args.json:
         print(json.dumps(result))
     else:
-        print(f"controller {result['controller']}  slope {args.slope:g}  friction {friction:g}  dt {args.dt:g} s")
+        print(f"controller {result['controller']}  {result['terrain']}  friction {friction:g}  dt {args.dt:g} s")
         if result["blew_up"]:
             print(f"BLEW UP at t = {result['time']:.4g} s: not scored (try a smaller --dt)")
         else:
@@ -119,6 +136,13 @@ def run(args: argparse.Namespace) -> int:
             print(f"distance            {result['distance']:.6g} length")
             print(f"time                {result['time']:.6g} s")
             print(f"max roll            {result['max_roll_deg']:.3g} deg  (fell: {result['fell']})")
+            print(f"lateral drift       {result['lateral_drift']:.4g} length  (heading {args.heading:g} deg)")
+            print(f"heading error       {result['heading_error_deg']:.3g} deg")
+            print(f"pause bend          {result['pause_bend_deg']:.3g} deg  (largest joint angle when a pause ended)")
+            tr = result.get("terrains")
+            if tr and tr["score_mean"] is not None:
+                print(f"over {tr['count']} fields  score {tr['score_mean']:.4g} ± {tr['score_std']:.3g}  "
+                      f"within 10 deg {100 * tr['within_10deg']:.0f} %  fell {tr['fell']}, blew up {tr['blew_up']}")
             if not result["completed"]:
                 print("warning: the horizon ended before all cycles completed")
         nd = result.get("nudged")
@@ -126,3 +150,22 @@ def run(args: argparse.Namespace) -> int:
             print(f"nudged ×{nd['count']} ({nd['scale']:g})  mean {nd['mean']:.4g} ± {nd['std']:.3g}  median "
                   f"{nd['median']:.4g}  range [{nd['min']:.4g}, {nd['max']:.4g}]  fell {nd['fell']}, blew up {nd['blew_up']}")
     return 1 if result["blew_up"] else 0
+
+
+def _mean_record(recs: list[dict]) -> dict:
+    """One record from a candidate's per-field records: numeric fields averaged over the fields
+    that did not blow up, flags or-ed (``completed`` and-ed); a single record is returned as is."""
+    if len(recs) == 1:
+        return recs[0]
+    ok = [r for r in recs if not r["blew_up"]]
+    out = {}
+    for k in recs[0]:
+        vals = [r[k] for r in recs]
+        if isinstance(vals[0], bool):
+            out[k] = all(vals) if k == "completed" else any(vals)
+        else:
+            good = [r[k] for r in ok if r[k] is not None]
+            out[k] = float(np.mean(good)) if good else None
+    if out["blew_up"]:
+        out["score"] = out["surrogate"] = None
+    return out

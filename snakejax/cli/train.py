@@ -8,6 +8,7 @@ import pathlib
 import jax
 
 from ..train import AGGREGATES, STRATEGIES, TrainConfig, train
+from .options import add_terrain_arguments, terrain_from_args, terrain_kind
 
 
 def add_arguments(p):
@@ -16,7 +17,11 @@ def add_arguments(p):
     p.add_argument("--iterations", type=int, default=d.iterations, help=f"iterations (default {d.iterations})")
     p.add_argument("--seed", type=int, default=d.seed)
     p.add_argument("--out", default=None, help="run folder (default runs/train-seed<S>)")
-    p.add_argument("--slope", type=float, default=d.slope, help="terrain slope ratio")
+    add_terrain_arguments(p, slope=d.slope)
+    p.add_argument("--joints", choices=("pitch", "pitch-yaw"), default=d.joints,
+                   help="hinge pattern: the original's pitch-only worm, or alternating pitch/yaw (2 yaw muscles)")
+    p.add_argument("--steer", action="store_true",
+                   help="closed-loop steering: heading feedback on the yaw muscles, gains learned (needs pitch-yaw)")
     p.add_argument("--slopes", type=str, default=None,
                    help="comma-separated slope ratios to train on at once (overrides --slope), e.g. 0,0.1,0.2")
     p.add_argument("--aggregate", choices=AGGREGATES, default=d.aggregate,
@@ -47,7 +52,18 @@ def run(args) -> int:
         config = None
     else:
         slopes = [args.slope] if args.slopes is None else _parse_floats(args.slopes, "--slopes")
+        terrain_from_args(args)  # option errors name the flag
+        kind = terrain_kind(args)
         config = TrainConfig(
+            terrain="flat" if kind == "slope" else kind,
+            bump_height=args.bump_height,
+            bump_width=args.bump_width,
+            bump_density=args.bump_density,
+            terrains=args.terrains,
+            terrain_seed=args.terrain_seed,
+            joints=args.joints,
+            steer=args.steer,
+            heading_deg=args.heading,
             strategy=args.strategy,
             population=args.population,
             iterations=args.iterations,

@@ -59,6 +59,14 @@ class Terrain(eqx.Module):
         """Batch shape of a family of terrains (one per candidate); ``()`` for one terrain."""
         return ()
 
+    seeded = False
+    """Whether :meth:`reseeded` draws other fields (a procedural terrain)."""
+
+    def reseeded(self, seed) -> "Terrain":
+        """The same terrain family with field ``seed`` (an integer array of any batch shape);
+        a terrain without seeds returns itself."""
+        return self
+
     def uphill(self, x, y) -> tuple[Array, Array, Array]:
         """Unit tangent of the base plane in the x-z plane pointing towards +x (the travel
         direction): ``(n_z, 0, −n_x) / |·|``, component first."""
@@ -237,6 +245,14 @@ class Bumps(Terrain):
     def batch_shape(self):
         return tuple(self.seed.shape)
 
+    seeded = True
+
+    def reseeded(self, seed):
+        seed = jnp.asarray(seed)
+        if not jnp.issubdtype(seed.dtype, jnp.integer):
+            raise ValueError(f"Bumps seed must be an integer array, got dtype {seed.dtype}")
+        return eqx.tree_at(lambda t: t.seed, self, seed.astype(jnp.uint32))
+
 
 class HeightField(Terrain):
     """A user height array on a regular grid, interpolated bicubically (Catmull–Rom).
@@ -323,3 +339,31 @@ def _catmull_rom(s):
     w = [0.5 * (-s3 + 2 * s2 - s), 0.5 * (3 * s3 - 5 * s2 + 2), 0.5 * (-3 * s3 + 4 * s2 + s), 0.5 * (s3 - s2)]
     dw = [0.5 * (-3 * s2 + 4 * s - 1), 0.5 * (9 * s2 - 10 * s), 0.5 * (-9 * s2 + 8 * s + 1), 0.5 * (3 * s2 - 2 * s)]
     return w, dw
+
+
+TERRAIN_KINDS = ("flat", "slope", "bumps")
+"""Terrain names of the command line and of ``TrainConfig.terrain``."""
+
+
+def make_terrain(kind: str = "flat", slope: float = 0.0, bump_height: float = 0.05, bump_width: float = 0.5,
+                 bump_density: float = 0.5, seed: int = 0) -> Terrain:
+    """The terrain called ``kind`` (:data:`TERRAIN_KINDS`): ``"flat"`` and ``"slope"`` are a
+    :class:`Plane` of ``slope`` (``"flat"`` requires slope 0), ``"bumps"`` is :class:`Bumps`
+    over that slope.  Bad values raise ``ValueError`` naming the option."""
+    if kind not in TERRAIN_KINDS:
+        raise ValueError(f"terrain must be one of {TERRAIN_KINDS}, got {kind!r}")
+    if not math.isfinite(slope):
+        raise ValueError(f"slope must be finite, got {slope!r}")
+    if kind == "flat" and slope != 0.0:
+        raise ValueError(f"terrain 'flat' has slope 0; use terrain 'slope' for slope {slope:g}")
+    if kind in ("flat", "slope"):
+        return Plane(slope)
+    if not (math.isfinite(bump_height) and bump_height >= 0):
+        raise ValueError(f"bump height must be >= 0 (length units), got {bump_height!r}")
+    if not (math.isfinite(bump_width) and bump_width > 0):
+        raise ValueError(f"bump width must be > 0 (length units), got {bump_width!r}")
+    if not (math.isfinite(bump_density) and 0 <= bump_density <= 1):
+        raise ValueError(f"bump density must be in [0, 1], got {bump_density!r}")
+    if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or not 0 <= seed < 2**32:
+        raise ValueError(f"terrain seed must be an integer in [0, 2**32), got {seed!r}")
+    return Bumps(height=bump_height, width=bump_width, density=bump_density, seed=int(seed), slope=slope)

@@ -2,7 +2,7 @@
 
 :func:`evaluate` scores B flat controller vectors (B, n_params) with
 :func:`snakejax.task.objective.rollout` and returns an :class:`~snakejax.task.objective.Outcome`
-whose leaves have shape (B,).  Terrain slope, friction and dt are traced arguments of the
+whose leaves have shape (B,).  The terrain (a slope, or any Terrain), friction and dt are traced arguments of the
 compiled function (changing them does not recompile); the worm spec, layout, objective
 config, step count and dtype are static and select the cached compiled function
 (:func:`compiled_evaluator`).
@@ -12,7 +12,8 @@ elementwise per candidate, so its bits depend neither on its position in a chunk
 chunk size; :func:`evaluate` still runs fixed chunks (:data:`CHUNKS`, padding the last with
 copies of the last candidate) so that one compiled program serves every batch, and compiles
 with fast math only where :func:`snakejax.physics.algebra.fast_math_safe` holds (a chunk that
-is a multiple of 64 per device), so every lane runs the vectorised loop body.
+is a multiple of 64 per device), so every lane runs the vectorised loop body, and only on a
+plane (on other terrains fast math was measured to split lanes 8–15 of a chunk).
 
 For sweeps (vmap over slope, friction or dt as well) use :func:`evaluate_one` under your own
 ``vmap``, or :func:`snakejax.rollout` directly.
@@ -31,7 +32,7 @@ from jaxtyping import ArrayLike, Float
 from ..control.controller import ControllerLayout
 from ..model.spec import WormSpec
 from ..model.system import ContactParams, System, jax_tree_cast, make_system
-from ..model.terrain import Plane
+from ..model.terrain import Plane, Terrain
 from ..physics import algebra as al
 from ..physics.simulate import DEFAULT_DT
 from .objective import ObjectiveConfig, Outcome, horizon_steps, rollout
@@ -74,21 +75,25 @@ def _spec_system(spec: WormSpec, dtype: str) -> System:
         return make_system(spec, dtype=dtype)
 
 
-def ground_system(spec: WormSpec, contact: ContactParams, slope, dtype) -> System:
-    """The :class:`System` of ``spec`` on a plane of ``slope`` with ``contact``.
+def ground_system(spec: WormSpec, contact: ContactParams, terrain, dtype) -> System:
+    """The :class:`System` of ``spec`` on ``terrain`` (a :class:`Terrain`, or a slope ratio for
+    a :class:`Plane`) with ``contact``.
 
     The worm's own leaves (masses, inertias, hinge points, muscle map) stay concrete even
     inside ``jit``, so :class:`~snakejax.physics.params.Params` folds them into the step;
-    only the ground (``contact``, ``slope``) is traced, so changing it does not recompile.
+    only the ground (``contact``, the terrain's leaves) is traced, so changing it does not
+    recompile.
     """
     base = _spec_system(spec, jnp.dtype(dtype).name)
-    ground = jax_tree_cast((contact, Plane(slope)), base.dtype)
+    terrain = terrain if isinstance(terrain, Terrain) else Plane(terrain)
+    ground = jax_tree_cast((contact, terrain), base.dtype)
     return eqx.tree_at(lambda s: (s.contact, s.terrain), base, ground)
 
 
 def _chunk_fn(spec, layout, config, n_steps, dtype, record_every=None):
-    def batch(thetas, slope, contact, dt):
-        system = ground_system(spec, contact, slope, dtype)
+    def batch(thetas, seeds, terrain, contact, dt):
+        # A seeded terrain (Bumps) gets one field per lane; others ignore the seeds.
+        system = ground_system(spec, contact, terrain.reseeded(seeds) if terrain.seeded else terrain, dtype)
         return rollout(system, thetas, dt, n_steps, layout=layout, config=config, record_every=record_every)
 
     return batch
@@ -104,7 +109,8 @@ def _jit_sharded(fn, fast_math):
 
         mesh = Mesh(np.asarray(devices), ("batch",))
         rep = NamedSharding(mesh, PartitionSpec())
-        shardings = (NamedSharding(mesh, PartitionSpec("batch", None)), rep, rep, rep)
+        shardings = (NamedSharding(mesh, PartitionSpec("batch", None)), NamedSharding(mesh, PartitionSpec("batch")),
+                     rep, rep, rep)
         return al.jit(fn, fast_math=fast_math, in_shardings=shardings)
     return al.jit(fn, fast_math=fast_math)
 
@@ -125,7 +131,8 @@ def compiled_evaluator(
     :data:`~snakejax.physics.algebra.FAST_MATH_LANES` per device.
 
     Returns:
-        ``fn(thetas (C, P), slope, contact, dt) -> Outcome`` with (C,) leaves.
+        ``fn(thetas (C, P), seeds (C,) uint32, terrain, contact, dt) -> Outcome`` with (C,)
+        leaves (``seeds`` pick each lane's field of a seeded terrain; others ignore them).
     """
     return _jit_sharded(_chunk_fn(spec, layout, config, n_steps, dtype), fast_math)
 
@@ -139,8 +146,34 @@ def _check_dtype(dtype):
     return f
 
 
-def _fast_math(chunk_size):
-    return al.fast_math_safe(chunk_size, len(jax.devices()))
+def _fast_math(chunk_size, terrain=None):
+    # Measured: on a non-plane terrain the fast-math program lets lanes 8-15 of a chunk round
+    # differently (XLA:CPU fuses the terrain into the contact loops differently), so those
+    # compile plain and every lane stays bit-identical.
+    plane = terrain is None or isinstance(terrain, Plane)
+    return plane and al.fast_math_safe(chunk_size, len(jax.devices()))
+
+
+def _terrain(terrain, slope):
+    if terrain is None:
+        return Plane(slope)
+    if not isinstance(terrain, Terrain):
+        raise ValueError(f"terrain must be a snakejax Terrain (Plane, Bumps, HeightField), got {type(terrain).__name__}")
+    if slope:
+        raise ValueError("give the slope through the terrain (e.g. Bumps(slope=...)), not both slope= and terrain=")
+    return terrain
+
+
+def _lane_seeds(terrain, n: int, replicas: int = 1) -> np.ndarray:
+    """(n·replicas,) uint32 field seeds: candidate b's replica k gets seed_b + k."""
+    if not terrain.seeded:
+        return np.zeros(n * replicas, np.uint32)
+    base = np.asarray(terrain.seed, np.int64)
+    if base.ndim == 0:
+        base = np.full(n, base)
+    elif base.shape != (n,):
+        raise ValueError(f"terrain seeds must be a scalar or one per candidate ({n},), got shape {base.shape}")
+    return ((base[:, None] + np.arange(replicas)[None]) % 2**32).astype(np.uint32).reshape(-1)
 
 
 def _prepare(spec, config, layout, dtype, dt, slope, friction, contact, n_steps, chunk_size, batch=None):
@@ -180,6 +213,8 @@ def evaluate(
     *,
     spec: WormSpec | None = None,
     slope: float = 0.0,
+    terrain: Terrain | None = None,
+    terrains: int = 1,
     friction: float | None = None,
     dt: float = DEFAULT_DT,
     config: ObjectiveConfig | None = None,
@@ -196,6 +231,11 @@ def evaluate(
         params: (B, n_params) or (n_params,) controllers (see :mod:`snakejax.control.controller`).
         spec: worm (default :class:`WormSpec`()).
         slope: plane slope ratio (rise per unit +x); the worm starts lying on it, facing uphill.
+        terrain: any :class:`~snakejax.model.terrain.Terrain` instead of the plane (then
+            ``slope`` stays 0; give it to the terrain).  A seeded terrain
+            (:class:`~snakejax.model.terrain.Bumps`) may carry one seed per candidate (B,).
+        terrains: K ≥ 1 fields per candidate of a seeded terrain, seeds ``seed + k``
+            (domain randomisation); the outcome's leaves are then (B, K).
         friction: Coulomb coefficient; overrides ``contact.friction`` when given.
         dt: simulation step (s).
         config: objective settings (default :class:`ObjectiveConfig`()).
@@ -208,9 +248,15 @@ def evaluate(
         validate: check ``params`` against the layout's bounds (raise ``ValueError``).
 
     Returns:
-        :class:`~snakejax.task.objective.Outcome` with (B,) leaves ((), for a single vector).
+        :class:`~snakejax.task.objective.Outcome` with (B,) leaves ((), for a single vector;
+        (B, K) or (K,) with ``terrains = K > 1``).
     """
-    batch = np.shape(params)[0] if np.ndim(params) == 2 else 1
+    terrain = _terrain(terrain, slope)
+    if not isinstance(terrains, (int, np.integer)) or terrains < 1:
+        raise ValueError(f"terrains must be a positive integer, got {terrains!r}")
+    if terrains > 1 and not terrain.seeded:
+        raise ValueError(f"terrains={terrains} needs a seeded terrain (Bumps); {type(terrain).__name__} has one field")
+    batch = (np.shape(params)[0] if np.ndim(params) == 2 else 1) * int(terrains)
     spec, config, layout, f, dt, contact, n_steps, chunk_size = _prepare(
         spec, config, layout, dtype, dt, slope, friction, contact, n_steps, chunk_size, batch=batch
     )
@@ -219,16 +265,25 @@ def evaluate(
     theta = np.atleast_2d(theta)
     if theta.ndim != 2 or theta.shape[1] != layout.n_params:
         raise ValueError(f"params must have shape (B, {layout.n_params}), got {np.shape(params)}")
-    B = theta.shape[0]
-    if B == 0:
+    n_cand = theta.shape[0]
+    if n_cand == 0:
         raise ValueError("params holds no candidates")
-    fn = compiled_evaluator(spec, layout, config, int(n_steps), f.name, _fast_math(chunk_size))
+    K = int(terrains)
+    seeds = _lane_seeds(terrain, n_cand, K)
+    theta = np.repeat(theta, K, axis=0) if K > 1 else theta
+    B = theta.shape[0]
+    fn = compiled_evaluator(spec, layout, config, int(n_steps), f.name, _fast_math(chunk_size, terrain))
     pad = (-B) % chunk_size
-    theta = np.concatenate([theta, np.repeat(theta[-1:], pad, axis=0)]) if pad else theta
-    thetas = jnp.asarray(theta, f)
-    slope_a, dt_a = jnp.asarray(slope, f), jnp.asarray(dt, f)
-    parts = [fn(thetas[i : i + chunk_size], slope_a, contact, dt_a) for i in range(0, thetas.shape[0], chunk_size)]
+    if pad:
+        theta = np.concatenate([theta, np.repeat(theta[-1:], pad, axis=0)])
+        seeds = np.concatenate([seeds, np.repeat(seeds[-1:], pad)])
+    thetas, seeds = jnp.asarray(theta, f), jnp.asarray(seeds)
+    dt_a = jnp.asarray(dt, f)
+    parts = [fn(thetas[i : i + chunk_size], seeds[i : i + chunk_size], terrain, contact, dt_a)
+             for i in range(0, thetas.shape[0], chunk_size)]
     out = jax.tree_util.tree_map(lambda *xs: jnp.concatenate(xs)[:B], *parts)
+    if K > 1:
+        out = jax.tree_util.tree_map(lambda x: jnp.reshape(x, (n_cand, K)), out)
     return jax.tree_util.tree_map(lambda x: x[0], out) if single else out
 
 
@@ -258,6 +313,7 @@ def evaluate_trajectory(
     frame_dt: float = 0.04,
     spec: WormSpec | None = None,
     slope: float = 0.0,
+    terrain: Terrain | None = None,
     friction: float | None = None,
     dt: float = DEFAULT_DT,
     config: ObjectiveConfig | None = None,
@@ -272,7 +328,8 @@ def evaluate_trajectory(
     The rollouts are chaotic, so a re-simulation compiled differently can end somewhere
     else entirely; this runs the chunk :func:`evaluate` would (copies of ``params``) through
     the same step loop, recording a frame every ``frame_dt`` seconds, so the pictures show
-    the motion that was scored.
+    the motion that was scored.  Arguments as :func:`evaluate` (a seeded ``terrain`` uses
+    its one scalar seed).
 
     Returns:
         ``(system, outcome, frames)``: the model, the :class:`Outcome` (scalars) and the
@@ -281,6 +338,7 @@ def evaluate_trajectory(
     """
     from ..physics.kinematics import initial_state
 
+    terrain = _terrain(terrain, slope)
     spec, config, layout, f, dt, contact, n_steps, chunk_size = _prepare(
         spec, config, layout, dtype, dt, slope, friction, contact, n_steps, chunk_size
     )
@@ -290,15 +348,16 @@ def evaluate_trajectory(
     k = max(1, int(round(frame_dt / dt)))
     n_steps = -(-int(n_steps) // k) * k
     thetas = jnp.asarray(np.repeat(theta[None], chunk_size, axis=0), f)
-    slope_a, dt_a = jnp.asarray(slope, f), jnp.asarray(dt, f)
+    seeds = jnp.asarray(_lane_seeds(terrain, 1)[np.zeros(chunk_size, int)])
+    dt_a = jnp.asarray(dt, f)
     run = _chunk_fn(spec, layout, config, n_steps, f.name, record_every=k)
 
-    def lane0(ths, slope_a, contact, dt_a):
-        outcome, rec = run(ths, slope_a, contact, dt_a)
+    def lane0(ths, seeds, terrain, contact, dt_a):
+        outcome, rec = run(ths, seeds, terrain, contact, dt_a)
         return jax.tree_util.tree_map(lambda x: x[..., 0], (outcome, rec))
 
-    outcome, recorded = _jit_sharded(lane0, _fast_math(chunk_size))(thetas, slope_a, contact, dt_a)
-    system = ground_system(spec, contact, slope, f)
+    outcome, recorded = _jit_sharded(lane0, _fast_math(chunk_size, terrain))(thetas, seeds, terrain, contact, dt_a)
+    system = ground_system(spec, contact, terrain.reseeded(seeds[0]) if terrain.seeded else terrain, f)
     s0 = initial_state(system)
     frames = jax.tree_util.tree_map(lambda a, b: jnp.concatenate([a[..., None], jnp.moveaxis(b, 0, -1)], -1), s0, recorded)
     return system, outcome, frames

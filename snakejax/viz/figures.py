@@ -10,6 +10,7 @@ import numpy as np
 
 from ..control.controller import ControllerLayout
 from ..model.spec import WormSpec
+from ..model.terrain import Terrain
 from ..physics.simulate import DEFAULT_DT
 from ..task.evaluate import evaluate_trajectory
 from ..task.objective import ObjectiveConfig
@@ -66,17 +67,20 @@ def control_functions(theta, layout: ControllerLayout, path=None):
     return fig
 
 
-def gait_trajectory(theta, layout: ControllerLayout, spec: WormSpec, objective: ObjectiveConfig, slope=0.0,
+def gait_trajectory(theta, layout: ControllerLayout, spec: WormSpec, objective: ObjectiveConfig, terrain=0.0,
                     friction=None, dt=DEFAULT_DT, dtype="float32", frame_dt=0.04):
     """The scored march/pause motion of ``theta``: (system, outcome, recorded states, frame dt).
+
+    ``terrain`` is a :class:`~snakejax.model.terrain.Terrain` or a plane's slope ratio.
 
     Runs :func:`snakejax.task.evaluate.evaluate_trajectory`, i.e. the evaluation's own batched
     step loop, so the picture is the rollout that produced the score (a re-simulation
     compiled differently would, through the chaos, end elsewhere).
     """
+    ground = dict(terrain=terrain) if isinstance(terrain, Terrain) else dict(slope=float(terrain))
     system, outcome, states = evaluate_trajectory(
-        theta, frame_dt=frame_dt, spec=spec, slope=slope, friction=friction, dt=dt, config=objective,
-        layout=layout, dtype=dtype,
+        theta, frame_dt=frame_dt, spec=spec, friction=friction, dt=dt, config=objective,
+        layout=layout, dtype=dtype, **ground,
     )
     if bool(outcome.blew_up):
         raise FloatingPointError("the gait's simulation blew up; nothing to draw")
@@ -88,7 +92,7 @@ def gait_artifacts(theta, layout, spec, objective, config, out):
     plt = _mpl()
     out = pathlib.Path(out)
     system, outcome, states, frame_dt = gait_trajectory(
-        theta, layout, spec, objective, config.slope, config.friction, config.dt, config.dtype
+        theta, layout, spec, objective, config.terrain_for(config.slope), config.friction, config.dt, config.dtype
     )
     title = f"learned gait (march/pause): score {float(outcome.score):.3f} units/s over {float(outcome.time):.1f} s"
     fig = gait_figure(system, states, out / "gait.png", n_snapshots=8, title=title)

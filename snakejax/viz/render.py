@@ -1,7 +1,9 @@
 """Pictures of the worm: side-view snapshots, centre-of-mass advance, GIF animation.
 
-All drawing is in the sagittal x-z plane (the worm bends in it); each cube is drawn as the
-projection of its y = 0 cross-section, a square of the segment's side.
+The side view is the sagittal x-z plane (a pitch-only worm bends in it); each cube is drawn
+as the projection of its y = 0 cross-section, a square of the segment's side, over the
+ground profile along y = 0.  The top view shows the x-y path of the centre of mass and the
+final body over the terrain's height map (for worms that turn, and bumpy ground).
 """
 
 from __future__ import annotations
@@ -50,7 +52,7 @@ def com_track(system: System, frames: State) -> np.ndarray:
 
 
 def _ground(ax, system, xlim):
-    xs = jnp.asarray(np.linspace(*xlim, 2), system.dtype)
+    xs = jnp.asarray(np.linspace(*xlim, 600), system.dtype)
     zs = np.asarray(jnp.broadcast_to(system.terrain.height(xs, jnp.zeros_like(xs)), xs.shape))
     xs = np.asarray(xs)
     ax.fill_between(xs, zs, zs.min() - 1.0, color="0.85", zorder=0)
@@ -81,7 +83,7 @@ def gait_figure(system: System, states, path=None, n_snapshots: int = 6, title: 
     t = np.asarray(states.time)
     T = len(t)
     idx = np.unique(np.linspace(0, T - 1, n_snapshots).round().astype(int))
-    fig, (ax0, ax1) = plt.subplots(1, 2, figsize=(12, 4.5), gridspec_kw=dict(width_ratios=[1.6, 1]))
+    fig, (ax0, ax2, ax1) = plt.subplots(1, 3, figsize=(17, 4.5), gridspec_kw=dict(width_ratios=[1.6, 1.1, 1]))
     xlim = (outl[..., 0].min() - 1, outl[..., 0].max() + 1)
     cmap = plt.get_cmap("viridis")
     spacing = 2.5 * system.spec.side
@@ -98,6 +100,7 @@ def gait_figure(system: System, states, path=None, n_snapshots: int = 6, title: 
     ax0.set_xlabel("x (length units)")
     ax0.set_yticks([])
     ax0.set_title("side view, snapshots")
+    top_view(ax2, system, states, com)
     ax1.plot(t, com[:, 0] - com[0, 0], color="C0")
     ax1.set_xlabel("time (s)")
     ax1.set_ylabel("centre-of-mass advance along x")
@@ -110,6 +113,39 @@ def gait_figure(system: System, states, path=None, n_snapshots: int = 6, title: 
     if path is not None:
         fig.savefig(path, dpi=110)
     return fig
+
+
+def top_view(ax, system: System, states, com=None):
+    """Draw the x-y path of the centre of mass over the terrain's height map, with the body's
+    segment centres at the first and last frame."""
+    com = com_track(system, states) if com is None else com
+    kin = forward_kinematics(system, states)
+    px, py = np.asarray(kin.pst[0]), np.asarray(kin.pst[1])  # (nb, T)
+    lo = np.minimum(px.min(), com[:, 0].min()) - 1.5, np.minimum(py.min(), com[:, 1].min()) - 1.5
+    hi = np.maximum(px.max(), com[:, 0].max()) + 1.5, np.maximum(py.max(), com[:, 1].max()) + 1.5
+    half = max(hi[0] - lo[0], hi[1] - lo[1]) / 2
+    cx, cy = (lo[0] + hi[0]) / 2, (lo[1] + hi[1]) / 2
+    xs = np.linspace(cx - half, cx + half, 160)
+    ys = np.linspace(cy - half, cy + half, 160)
+    X, Y = np.meshgrid(xs, ys, indexing="xy")
+    terrain = system.terrain
+    shape = X.shape + tuple(terrain.batch_shape)
+    Xj = jnp.asarray(np.broadcast_to(X.reshape(X.shape + (1,) * len(terrain.batch_shape)), shape), system.dtype)
+    Yj = jnp.asarray(np.broadcast_to(Y.reshape(Y.shape + (1,) * len(terrain.batch_shape)), shape), system.dtype)
+    H = np.asarray(jnp.broadcast_to(terrain.height(Xj, Yj), shape) - jnp.broadcast_to(terrain.base_height(Xj, Yj), shape))
+    H = H.reshape(X.shape + (-1,))[..., 0]
+    im = ax.imshow(H, origin="lower", extent=(xs[0], xs[-1], ys[0], ys[-1]), cmap="Greys", alpha=0.8)
+    if np.ptp(H) > 0:
+        ax.figure.colorbar(im, ax=ax, fraction=0.046, pad=0.02, label="relief (length)")
+    ax.plot(com[:, 0], com[:, 1], color="C3", lw=1.5, label="centre of mass")
+    ax.plot(px[:, 0], py[:, 0], "o-", color="0.5", ms=3, lw=1, label="body at start")
+    ax.plot(px[:, -1], py[:, -1], "o-", color="C0", ms=3, lw=1, label="body at end")
+    ax.set_aspect("equal")
+    ax.set_xlabel("x")
+    ax.set_ylabel("y")
+    ax.set_title("top view")
+    ax.legend(loc="upper left", fontsize=7)
+    return ax
 
 
 def save_gif(system: System, states, path, fps: int = 20, max_frames: int = 200) -> pathlib.Path:
