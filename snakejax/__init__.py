@@ -4,8 +4,9 @@ One engine, batch last (every array ``(..., *batch)``; a single worm is batch sh
 elementwise per candidate.  Read top-down, one stage a module:
 
 * :mod:`snakejax.model` — the static :class:`WormSpec`, the traced :class:`System`
-  (:func:`make_system`, :class:`ContactParams`), :class:`Terrain` / :class:`Plane`, the
-  batch-last :class:`State`, and the MJCF export for MuJoCo.
+  (:func:`make_system`, :class:`ContactParams`), terrains (:class:`Terrain`: :class:`Plane`,
+  seeded :class:`Bumps`, :class:`HeightField`), the batch-last :class:`State`, and the MJCF
+  export for MuJoCo.
 * :mod:`snakejax.physics` — the engine: trace-time ``algebra`` (folding scalar ops, barriers,
   the fast-math compile) → ``params`` (the model read at trace time) → ``kinematics`` →
   ``contact`` → ``dynamics`` (articulated-body algorithm) → ``integrator`` (semi-implicit
@@ -29,7 +30,7 @@ from .control.gait import GaitConfig, MarchPause
 from .model.spec import WormSpec
 from .model.state import State, broadcast_state, check_state
 from .model.system import ContactParams, System, make_system
-from .model.terrain import Plane, Terrain
+from .model.terrain import Bumps, HeightField, Plane, Terrain, make_terrain
 from .physics import algebra
 from .physics.kinematics import Kinematics, forward_kinematics, initial_state
 from .physics.quantities import center_of_mass, kinetic_energy, momentum, potential_energy, total_energy
@@ -56,6 +57,9 @@ __all__ = [
     "ObjectiveConfig",
     "Outcome",
     "Plane",
+    "Bumps",
+    "HeightField",
+    "make_terrain",
     "Policy",
     "Problem",
     "Result",

@@ -56,6 +56,8 @@ SPECS = {
     "default": sj.WormSpec(),
     "six_segments": sj.WormSpec(n_segments=6, n_muscles=2),
     "custom_axes": sj.WormSpec(joint_axes=CUSTOM_AXES, hinge_height=0.25),
+    # The named pitch-yaw pattern (alternating +y / +z hinges, 3 pitch + 2 yaw muscles).
+    "pitch_yaw": sj.WormSpec.pitch_yaw(),
 }
 
 
@@ -192,7 +194,9 @@ def _setup(name: str, seed: int):
     return spec, system, state0, tau
 
 
-@pytest.mark.parametrize("name,seed", [("default", 0), ("six_segments", 1), ("custom_axes", 2)])
+@pytest.mark.parametrize("name,seed", [
+    ("default", 0), pytest.param("six_segments", 1, marks=pytest.mark.slow), ("custom_axes", 2), ("pitch_yaw", 3),
+])
 def test_matches_mujoco_in_free_flight(name, seed):
     spec, system, state0, tau = _setup(name, seed)
     t0 = time.perf_counter()
