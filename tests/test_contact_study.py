@@ -11,6 +11,8 @@ import subprocess
 import sys
 import time
 
+import pytest
+
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 SCRIPT = ROOT / "experiments" / "contact_study.py"
 
@@ -47,6 +49,7 @@ def _num(x: str) -> float:
     return float(x) if x != "" else math.nan
 
 
+@pytest.mark.slow  # ~1.5 min
 def test_quick_contact_study_writes_csv_and_figures(tmp_path):
     out = tmp_path / "study"
     env = dict(os.environ)

@@ -15,6 +15,8 @@ import subprocess
 import sys
 import time
 
+import pytest
+
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 PNG = b"\x89PNG\r\n\x1a\n"
 
@@ -73,6 +75,7 @@ def test_slopes_quick_trains_robust_controller_and_writes_table(tmp_path):
     assert info["mode"] == "quick" and info["robust_run"].endswith("robust")
 
 
+@pytest.mark.slow  # ~1 min
 def test_sensitivity_quick_writes_tables_and_flags(tmp_path):
     out = tmp_path / "sens"
     stdout = _run("sensitivity.py", "--out", str(out), "--controller", "lee2009")
@@ -98,6 +101,7 @@ def test_sensitivity_quick_writes_tables_and_flags(tmp_path):
     assert math.isclose(_num(summ[0]["nominal_score"]), _num(nominal["score"]))
 
 
+@pytest.mark.slow  # ~2 min; resume is covered by test_train by default
 def test_sweep_quick_resumes_without_redoing_points(tmp_path):
     out = tmp_path / "sweep"
     _run("sweep.py", "--out", str(out))

@@ -72,6 +72,7 @@ def test_reverse_forward_checkpoint_and_finite_differences_agree():
     _check_worm(3)
 
 
+@pytest.mark.slow  # ~4 min; batch independence of the engine is in test_engine
 def test_batched_gradients_are_each_candidates_own():
     """A (B, P) batch is one engine program: one reverse sweep of the summed target gives every
     candidate its own gradient, and forward mode pushes the basis through every lane."""

@@ -195,7 +195,9 @@ def _setup(name: str, seed: int):
 
 
 @pytest.mark.parametrize("name,seed", [
-    ("default", 0), pytest.param("six_segments", 1, marks=pytest.mark.slow), ("custom_axes", 2), ("pitch_yaw", 3),
+    # custom_axes (oblique hinge, tilted start) is slow; pitch_yaw covers the alternating axes by default.
+    ("default", 0), pytest.param("six_segments", 1, marks=pytest.mark.slow),
+    pytest.param("custom_axes", 2, marks=pytest.mark.slow), ("pitch_yaw", 3),
 ])
 def test_matches_mujoco_in_free_flight(name, seed):
     spec, system, state0, tau = _setup(name, seed)

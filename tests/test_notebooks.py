@@ -32,7 +32,15 @@ def test_all_four_notebooks_present_and_stripped():
                 assert cell.outputs == [] and cell.execution_count is None, f"{path.name}: outputs not stripped"
 
 
-@pytest.mark.parametrize("path", NOTEBOOKS, ids=[p.stem for p in NOTEBOOKS])
+# The gradient and slope notebooks take 1-3 min each: slow; the quickstart and annealing
+# notebooks run by default.
+HEAVY = {"03_gradients_vs_annealing", "04_slopes_and_chaos"}
+
+
+@pytest.mark.parametrize(
+    "path", [pytest.param(p, marks=pytest.mark.slow) if p.stem in HEAVY else p for p in NOTEBOOKS],
+    ids=[p.stem for p in NOTEBOOKS],
+)
 def test_notebook_runs_at_ci_budget(path, tmp_path, monkeypatch):
     monkeypatch.setenv("SNAKEJAX_NOTEBOOK_BUDGET", "ci")
     monkeypatch.setenv("SNAKEJAX_NOTEBOOK_OUT", str(tmp_path))

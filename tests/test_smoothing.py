@@ -92,6 +92,7 @@ def test_boundary_errors():
         smoothing.first_order(None, jnp.zeros(3), eps, 0.1)
 
 
+@pytest.mark.slow  # ~2 min; unbiasedness is checked analytically by default
 def test_estimators_agree_on_a_short_worm_horizon():
     """First order (16 per-sample gradients) and zeroth order (512 antithetic values) of the
     smoothed surrogate agree within their combined standard errors on a 0.2-s horizon."""
