@@ -62,3 +62,20 @@ def test_evaluate_bad_input(capsys, tmp_path):
         assert main(["evaluate", *argv, "--json"]) == 2
         captured = capsys.readouterr()
         assert word in captured.err and captured.out == ""
+
+
+def test_evaluate_on_bump_fields_reports_heading_and_drift(capsys):
+    argv = ["evaluate", "--controller", "lee2009", "--terrain", "bumps", "--bump-height", "0.05", "--terrains", "2",
+            "--terrain-seed", "7", "--json"]
+    rc, res = _json(capsys, argv)
+    assert rc == 0 and KEYS <= set(res)
+    assert {"heading_error_deg", "lateral_drift", "pause_bend_deg"} <= set(res)
+    tr = res["terrains"]
+    assert tr["count"] == 2 and tr["first_seed"] == 7 and 0.0 <= tr["within_10deg"] <= 1.0
+    assert res["score"] == pytest.approx(tr["score_mean"]) and "bumps H 0.05" in res["terrain"]
+    for bad, msg in ((["--bump-height", "-0.1"], "bump height must be >= 0"),
+                     (["--terrains", "3"], "needs --terrain bumps"),
+                     (["--terrain", "flat", "--slope", "0.1"], "use terrain 'slope'")):
+        base = ["evaluate", "--controller", "lee2009"] + (["--terrain", "bumps"] if bad[0] == "--bump-height" else [])
+        assert main(base + bad) == 2
+        assert msg in capsys.readouterr().err

@@ -148,3 +148,23 @@ def test_sweep_quick_resumes_without_redoing_points(tmp_path):
         timeout=120,
     )
     assert proc.returncode != 0 and "other settings" in proc.stderr
+
+
+@pytest.mark.slow  # ~1.5 min: two tiny trainings; the pieces are tested in test_terrain / test_steering
+def test_terrain_quick_trains_both_pitch_yaw_gaits_and_writes_the_study(tmp_path):
+    _run("terrain.py", "--out", str(tmp_path), timeout=600)
+    rows = _rows(tmp_path / "terrain.csv")
+    gaits = {r["gait"] for r in rows}
+    assert {"pitch (robust_seed1)", "pitch-yaw open", "pitch-yaw steered"} <= gaits
+    assert {float(r["height"]) for r in rows} == {0.0, 0.05}
+    assert len(rows) == len(gaits) * 2 * 4  # gaits x heights x unseen fields
+    summary = _rows(tmp_path / "terrain_summary.csv")
+    for r in summary:
+        assert 0.0 <= _num(r["within_10deg"]) <= 1.0 and 0.0 <= _num(r["pause_straight"]) <= 1.0
+    # The pitch-only worm cannot turn: on flat ground its heading stays put on every field.
+    flat = [r for r in summary if r["gait"].startswith("pitch (") and float(r["height"]) == 0.0]
+    assert flat and _num(flat[0]["within_10deg"]) == 1.0
+    steer = json.loads((tmp_path / "runs" / "steered" / "best_controller.json").read_text())
+    assert steer["steer_muscles"] == [3, 4] and steer["spec"]["joints"] == "pitch-yaw"
+    _png(tmp_path / "terrain.png")
+    assert json.loads((tmp_path / "summary.json").read_text())["fields"] == 4
