@@ -134,3 +134,17 @@ def test_gradient_through_bump_contact_matches_finite_differences():
     fd = (f(1.0 + h) - f(1.0 - h)) / (2 * h)
     assert abs(float(g)) > 1e-4
     np.testing.assert_allclose(float(g), float(fd), rtol=1e-4, atol=1e-8)
+
+
+def test_one_plane_per_candidate_starts_each_worm_on_its_own_slope():
+    import equinox as eqx
+
+    slopes = jnp.asarray([0.0, 0.1, 0.25])
+    family = eqx.tree_at(lambda t: t.slope, Plane(0.0), slopes)
+    assert family.batch_shape == (3,)
+    s0 = sj.initial_state(sj.make_system(SMALL, terrain=family, dtype=jnp.float64))
+    assert s0.batch_shape == (3,)
+    for k, s in enumerate(np.asarray(slopes)):
+        one = sj.initial_state(sj.make_system(SMALL, terrain=Plane(float(s)), dtype=jnp.float64))
+        for name in ("pos", "quat", "anchor"):
+            np.testing.assert_allclose(np.asarray(getattr(s0, name))[..., k], np.asarray(getattr(one, name)), atol=1e-12)

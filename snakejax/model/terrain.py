@@ -71,7 +71,7 @@ class Terrain(eqx.Module):
         """Unit tangent of the base plane in the x-z plane pointing towards +x (the travel
         direction): ``(n_z, 0, −n_x) / |·|``, component first."""
         n = self.base_normal(x, y)
-        shape = jnp.shape(x)
+        shape = jnp.broadcast_shapes(jnp.shape(x), *(jnp.shape(c) for c in n))
         tx, tz = jnp.broadcast_to(n[2], shape), jnp.broadcast_to(-n[0], shape)
         inv = 1.0 / jnp.sqrt(tx * tx + tz * tz)
         return tx * inv, jnp.zeros_like(tx), tz * inv
@@ -83,7 +83,9 @@ class Terrain(eqx.Module):
         ``heading = 0`` is :meth:`uphill`.  The tangent is ``e − (e·n) n`` normalised, with
         ``e = (cos ψ, sin ψ, 0)`` and ``n`` the base normal.
         """
-        n = [jnp.broadcast_to(c, jnp.shape(x)) for c in self.base_normal(x, y)]
+        n = self.base_normal(x, y)
+        shape = jnp.broadcast_shapes(jnp.shape(x), *(jnp.shape(c) for c in n))
+        n = [jnp.broadcast_to(c, shape) for c in n]
         e = (math.cos(heading), math.sin(heading), 0.0)
         en = e[0] * n[0] + e[1] * n[1]
         t = [e[k] - en * n[k] for k in range(3)]
@@ -94,8 +96,9 @@ class Terrain(eqx.Module):
 class Plane(Terrain):
     """A plane through the origin rising ``slope`` per unit of +x (slope ratio s = tan θ).
 
-    ``slope`` is a traced leaf, so a batch of terrains is ``vmap``-able.  Gravity stays along
-    −z; the ground tilts.
+    ``slope`` is a traced leaf, so a batch of terrains is ``vmap``-able; the constructor takes a
+    scalar, and a (*batch) slope set with ``eqx.tree_at`` is one plane per candidate (batch
+    last, see :attr:`Terrain.batch_shape`).  Gravity stays along −z; the ground tilts.
     """
 
     slope: Float[Array, ""]
@@ -113,6 +116,11 @@ class Plane(Terrain):
         s = self.slope
         inv = 1.0 / jnp.sqrt(1.0 + s * s)
         return -s * inv, jnp.zeros_like(s), inv
+
+    @property
+    def batch_shape(self):
+        # One slope per candidate (a (*batch) leaf set with eqx.tree_at) is a family of planes.
+        return tuple(jnp.shape(self.slope))
 
 
 def _scalar(name, x, minimum=None, positive=False):

@@ -117,18 +117,27 @@ def initial_state(
     n = [jnp.asarray(c, f) for c in terrain.base_normal(x, zero)]
     t = terrain.uphill(x, zero)
     ground = [x, zero, jnp.asarray(terrain.base_height(x, zero), f)]
+    # A family of terrains (one per candidate, batch last) gives every candidate its own start.
+    tb = tuple(terrain.batch_shape)
+    batch_shape = jnp.broadcast_shapes(tuple(batch_shape), tb)
+    shape = jnp.broadcast_shapes(*(jnp.shape(c) for c in (*n, *t, ground[2])))
+    n, t = [jnp.broadcast_to(c, shape) for c in n], [jnp.broadcast_to(c, shape) for c in t]
+    ground = [jnp.broadcast_to(c, shape) for c in ground]
+    zero_b = jnp.zeros(shape, f)
     pos = jnp.stack([ground[k] + n[k] * (a / 2 + clearance) for k in range(3)])
     # Pitch the base so its +x axis lies along the uphill tangent: rotation about +y by -atan(t_z/t_x).
     pitch = -jnp.arctan2(t[2], t[0])
-    quat = jnp.stack([jnp.cos(pitch / 2), zero, jnp.sin(pitch / 2), zero]).astype(f)
+    quat = jnp.stack([jnp.cos(pitch / 2), zero_b, jnp.sin(pitch / 2), zero_b]).astype(f)
     P = system.contact_points.shape[0]
     one = State(
-        pos=pos, quat=quat, vel=jnp.zeros(6, f), q=jnp.zeros(nj, f), qd=jnp.zeros(nj, f),
+        pos=jnp.zeros(3, f), quat=jnp.zeros(4, f), vel=jnp.zeros(6, f), q=jnp.zeros(nj, f), qd=jnp.zeros(nj, f),
         anchor=jnp.zeros((3, nb, P), f), time=zero,
     )
-    # A family of terrains (one per candidate) gives every candidate its own start.
-    batch_shape = jnp.broadcast_shapes(tuple(batch_shape), terrain.batch_shape)
     state = broadcast_state(one, batch_shape)
+    lead = (1,) * (len(batch_shape) - len(shape))  # the terrain's batch is the trailing one
+    pos = jnp.broadcast_to(jnp.reshape(pos, (3,) + lead + shape), (3,) + batch_shape)
+    quat = jnp.broadcast_to(jnp.reshape(quat, (4,) + lead + shape), (4,) + batch_shape)
+    state = State(**{**_fields(state), "pos": pos, "quat": quat})
     for name, arr, lead in (("q", q, nj), ("qd", qd, nj), ("vel", vel, 6)):
         if arr is None:
             continue

@@ -65,7 +65,9 @@ class Params:
         self.terrain = system.terrain
         self.slope = None
         if isinstance(system.terrain, Plane):
-            s = _leaf(system.terrain.slope)
+            slope = system.terrain.slope
+            # A scalar folds; one slope per candidate (*batch) stays an array, broadcasting batch last.
+            s = _leaf(slope) if jnp.ndim(slope) == 0 else jnp.asarray(slope)
             inv = 1.0 / math.sqrt(1.0 + s * s) if al.is_const(s) else 1.0 / jnp.sqrt(1.0 + s * s)
             self.slope, self.plane_normal = s, [al.neg(al.mul(s, inv)), 0.0, inv]
         self.blowup_speed = _leaf(system.blowup_speed)
