@@ -47,7 +47,8 @@ ROWS = ("gait", "height", "seed", "score", "speed", "distance", "lateral_drift",
         "pause_bend_deg", "max_roll_deg", "fell", "blew_up")
 SUMMARY = ("gait", "height", "fields", "score_mean", "score_std", "speed_mean", "speed_std", "abs_heading_deg_mean",
            "abs_heading_deg_std", "within_10deg", "drift_mean", "drift_std", "pause_straight", "fell", "blew_up")
-WIDTH, DENSITY = 0.5, 0.5
+from snakejax.model.terrain import BUMP_DENSITY as DENSITY  # noqa: E402
+from snakejax.model.terrain import BUMP_WIDTH as WIDTH  # noqa: E402
 
 
 def train_gaits(args, out: pathlib.Path) -> dict:
@@ -162,7 +163,7 @@ def summarise(rows: list[dict]) -> list[dict]:
         for h in dict.fromkeys(r["height"] for r in rows if r["gait"] == gait):
             rs = [r for r in rows if r["gait"] == gait and r["height"] == h]
             ok = [r for r in rs if not r["blew_up"]]
-            col = lambda k: np.asarray([r[k] for r in ok], float)  # noqa: E731
+            col = lambda k, ok=ok: np.asarray([r[k] for r in ok], float)  # noqa: E731
             he = np.abs(col("heading_error_deg"))
             sc, sp, dr = col("score"), col("speed"), col("lateral_drift")
             stat = lambda x, f: float(f(x)) if x.size else float("nan")  # noqa: E731

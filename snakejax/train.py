@@ -39,7 +39,7 @@ from .control.files import save_controller
 from .control.gait import GaitConfig
 from .model.spec import WormSpec
 from .model.system import ContactParams
-from .model.terrain import make_terrain
+from .model.terrain import BUMP_DENSITY, BUMP_HEIGHT, BUMP_WIDTH, make_terrain
 from .search import anneal
 from .task.evaluate import DEFAULT_DT, evaluate
 from .task.objective import ObjectiveConfig, horizon_steps
@@ -108,9 +108,9 @@ class TrainConfig:
     n_cycles: int = ObjectiveConfig.n_cycles
     dtype: str = "float32"
     terrain: str = "flat"
-    bump_height: float = 0.05
-    bump_width: float = 0.5
-    bump_density: float = 0.5
+    bump_height: float = BUMP_HEIGHT
+    bump_width: float = BUMP_WIDTH
+    bump_density: float = BUMP_DENSITY
     terrains: int = 1
     terrain_seed: int = 0
     joints: str = "pitch"

@@ -13,10 +13,7 @@ from __future__ import annotations
 
 import math
 
-from ..model.terrain import TERRAIN_KINDS, make_terrain
-
-BUMP_HEIGHT, BUMP_WIDTH, BUMP_DENSITY = 0.05, 0.5, 0.5
-"""Bump defaults of the command line (length units; fraction of cells)."""
+from ..model.terrain import BUMP_DENSITY, BUMP_HEIGHT, BUMP_WIDTH, TERRAIN_KINDS, make_terrain
 
 
 def add_terrain_arguments(p, *, slope: float = 0.0, several: bool = True, heading: bool = True) -> None:

@@ -123,6 +123,10 @@ class Plane(Terrain):
         return tuple(jnp.shape(self.slope))
 
 
+BUMP_HEIGHT, BUMP_WIDTH, BUMP_DENSITY = 0.05, 0.5, 0.5
+"""Default bump field (length units; fraction of cells): bumps up to 5 % of the cube side, 1 wide."""
+
+
 def _scalar(name, x, minimum=None, positive=False):
     """A float leaf that must be a finite scalar (checked when concrete)."""
     x = jnp.asarray(x, dtype=jnp.result_type(float))
@@ -187,7 +191,7 @@ class Bumps(Terrain):
     density: Float[Array, ""]
     seed: Int[Array, " *batch"]
 
-    def __init__(self, height=0.05, width=0.5, density=0.5, seed=0, slope=0.0):
+    def __init__(self, height=BUMP_HEIGHT, width=BUMP_WIDTH, density=BUMP_DENSITY, seed=0, slope=0.0):
         self.slope = _scalar("Bumps.slope", slope)
         self.bump_height = _scalar("Bumps.height", height, minimum=0.0)
         self.bump_width = _scalar("Bumps.width", width, positive=True)
@@ -353,8 +357,8 @@ TERRAIN_KINDS = ("flat", "slope", "bumps")
 """Terrain names of the command line and of ``TrainConfig.terrain``."""
 
 
-def make_terrain(kind: str = "flat", slope: float = 0.0, bump_height: float = 0.05, bump_width: float = 0.5,
-                 bump_density: float = 0.5, seed: int = 0) -> Terrain:
+def make_terrain(kind: str = "flat", slope: float = 0.0, bump_height: float = BUMP_HEIGHT,
+                 bump_width: float = BUMP_WIDTH, bump_density: float = BUMP_DENSITY, seed: int = 0) -> Terrain:
     """The terrain called ``kind`` (:data:`TERRAIN_KINDS`): ``"flat"`` and ``"slope"`` are a
     :class:`Plane` of ``slope`` (``"flat"`` requires slope 0), ``"bumps"`` is :class:`Bumps`
     over that slope.  Bad values raise ``ValueError`` naming the option."""
