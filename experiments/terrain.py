@@ -3,6 +3,7 @@
     python experiments/terrain.py [--out results/terrain] [--quick]
         [--heights 0,0.02,0.05,0.1] [--fields 32] [--test-seed 1000]
         [--train-height 0.05] [--train-fields 4] [--population 32] [--iterations 20] [--replicas 1]
+        [--heading-penalty 0]
         [--controller LABEL=PATH ...]
 
 Three kinds of gait, each scored on bump fields (:class:`snakejax.Bumps`, width 0.5, density
@@ -64,6 +65,7 @@ def train_gaits(args, out: pathlib.Path) -> dict:
                 population=args.population, iterations=args.iterations, seed=args.seed, joints="pitch-yaw",
                 steer=steer, terrain="bumps", bump_height=args.train_height, bump_width=WIDTH,
                 bump_density=DENSITY, terrains=args.train_fields, terrain_seed=0, replicas=args.replicas,
+                heading_penalty=args.heading_penalty,
                 **(dict(march_time=1.0, max_pause=0.5, n_cycles=1) if args.quick else {}),
             )
             resume = (run / "checkpoint.npz").exists()
@@ -84,6 +86,8 @@ def main(argv=None) -> int:
     p.add_argument("--population", type=int, default=None)
     p.add_argument("--iterations", type=int, default=None)
     p.add_argument("--replicas", type=int, default=1)
+    p.add_argument("--heading-penalty", type=float, default=0.0,
+                   help="training score minus this x |final heading error| (length/s per rad; default 0)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--controller", action="append", default=[], metavar="LABEL=PATH",
                    help="score this controller file too (or instead of training, with the labels below)")
@@ -141,7 +145,7 @@ def main(argv=None) -> int:
     figure(summary, heights, out / "terrain.png")
     info = dict(heights=heights, fields=n_fields, test_seed=args.test_seed, width=WIDTH, density=DENSITY,
                 train_height=args.train_height, train_fields=args.train_fields, population=args.population,
-                iterations=args.iterations, replicas=args.replicas, quick=q,
+                iterations=args.iterations, replicas=args.replicas, heading_penalty=args.heading_penalty, quick=q,
                 gaits={k: str(v) for k, v in gaits.items()}, wall_s=time.perf_counter() - t_start,
                 commit=_commit())
     (out / "summary.json").write_text(json.dumps(info, indent=2) + "\n")

@@ -116,6 +116,7 @@ class TrainConfig:
     joints: str = "pitch"
     steer: bool = False
     heading_deg: float = 0.0
+    heading_penalty: float = 0.0
 
     def __post_init__(self):
         if self.strategy not in STRATEGIES:
@@ -171,7 +172,8 @@ class TrainConfig:
     def objective(self) -> ObjectiveConfig:
         """The objective: ``n_cycles`` march/pause cycles with this run's timing, along ``heading_deg``."""
         return ObjectiveConfig(gait=GaitConfig(march_time=self.march_time, max_pause=self.max_pause),
-                               n_cycles=self.n_cycles, heading=math.radians(self.heading_deg))
+                               n_cycles=self.n_cycles, heading=math.radians(self.heading_deg),
+                               heading_penalty=self.heading_penalty)
 
     def anneal_config(self) -> anneal.AnnealConfig:
         return anneal.AnnealConfig(
@@ -207,7 +209,7 @@ class TrainConfig:
 
 _LATER_FIELDS = {f.name: f.default for f in dataclasses.fields(TrainConfig)
                  if f.name in ("terrain", "bump_height", "bump_width", "bump_density", "terrains", "terrain_seed",
-                               "joints", "steer", "heading_deg")}
+                               "joints", "steer", "heading_deg", "heading_penalty")}
 
 
 class Trainer:

@@ -79,6 +79,10 @@ def test_heading_objective_rotates_distance_into_drift():
     assert float(b.heading_error) == pytest.approx(float(a.heading_error) - math.pi / 2, abs=1e-5)
     assert float(a.heading_error) == pytest.approx(0.0, abs=1e-6)  # a pitch-only worm keeps its heading
     assert 0.0 <= float(a.pause_bend) <= math.pi
+    c = sj.evaluate(th, config=sj.ObjectiveConfig(heading=math.pi / 2, heading_penalty=0.25, **short))
+    assert float(c.score) == pytest.approx(float(b.score) - 0.25 * abs(float(b.heading_error)), abs=1e-6)
+    with pytest.raises(ValueError, match="heading_penalty must be finite and >= 0"):
+        sj.ObjectiveConfig(heading_penalty=-1.0)
 
 
 def test_steered_pitch_yaw_rollout_scores_on_bumps_and_files_round_trip(tmp_path):

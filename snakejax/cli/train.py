@@ -22,6 +22,8 @@ def add_arguments(p):
                    help="hinge pattern: the original's pitch-only worm, or alternating pitch/yaw (2 yaw muscles)")
     p.add_argument("--steer", action="store_true",
                    help="closed-loop steering: heading feedback on the yaw muscles, gains learned (needs pitch-yaw)")
+    p.add_argument("--heading-penalty", type=float, default=d.heading_penalty,
+                   help="score minus this × |final heading error| (length/s per rad; default 0, the original's)")
     p.add_argument("--slopes", type=str, default=None,
                    help="comma-separated slope ratios to train on at once (overrides --slope), e.g. 0,0.1,0.2")
     p.add_argument("--aggregate", choices=AGGREGATES, default=d.aggregate,
@@ -64,6 +66,7 @@ def run(args) -> int:
             joints=args.joints,
             steer=args.steer,
             heading_deg=args.heading,
+            heading_penalty=args.heading_penalty,
             strategy=args.strategy,
             population=args.population,
             iterations=args.iterations,

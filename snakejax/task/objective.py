@@ -68,6 +68,9 @@ class ObjectiveConfig:
         fall_penalty: surrogate value of a fallen worm (length/s, >= 0); 0 matches ``score``.
         heading: target direction of travel (rad from +x, counter-clockwise seen from
             above); 0 is the original's objective.
+        heading_penalty: subtracted from ``score`` and ``surrogate`` per rad of final
+            ``|heading_error|`` (length/s per rad, >= 0); 0, the default, is the original's
+            objective.  For training gaits that must keep their heading.
     """
 
     gait: GaitConfig = GaitConfig()
@@ -76,6 +79,7 @@ class ObjectiveConfig:
     roll_width: float = math.radians(5.0)
     fall_penalty: float = 0.0
     heading: float = 0.0
+    heading_penalty: float = 0.0
 
     def __post_init__(self):
         if not isinstance(self.gait, GaitConfig):
@@ -90,6 +94,8 @@ class ObjectiveConfig:
             raise ValueError(f"ObjectiveConfig.fall_penalty must be finite and >= 0, got {self.fall_penalty!r}")
         if not (isinstance(self.heading, (int, float)) and math.isfinite(self.heading)):
             raise ValueError(f"ObjectiveConfig.heading must be a finite angle in rad, got {self.heading!r}")
+        if not (math.isfinite(self.heading_penalty) and self.heading_penalty >= 0):
+            raise ValueError(f"ObjectiveConfig.heading_penalty must be finite and >= 0, got {self.heading_penalty!r}")
 
     @property
     def max_time(self) -> float:
@@ -358,9 +364,12 @@ def score_outcome(system: System, config: ObjectiveConfig, distance, elapsed, ma
     valid = completed & ~blew_up
     nan = jnp.asarray(jnp.nan, f)
     zero = jnp.zeros((), f)
+    penalty = 0.0
+    if config.heading_penalty and heading_err is not None:
+        penalty = config.heading_penalty * jnp.abs(jnp.where(blew_up, 0.0, heading_err))
     return Outcome(
-        score=jnp.where(valid & ~fell, speed, zero),
-        surrogate=jnp.where(valid, smooth_score(speed, max_sin, config), zero),
+        score=jnp.where(valid & ~fell, speed - penalty, zero),
+        surrogate=jnp.where(valid, smooth_score(speed, max_sin, config) - penalty, zero),
         speed=jnp.where(blew_up, nan, speed),
         body_lengths_per_s=jnp.where(blew_up, nan, speed / system.spec.length),
         distance=jnp.where(blew_up, nan, distance),
