@@ -3,6 +3,7 @@ and controller files across versions."""
 
 import json
 import math
+import pathlib
 
 import jax
 import jax.numpy as jnp
@@ -109,9 +110,10 @@ def test_steered_pitch_yaw_rollout_scores_on_bumps_and_files_round_trip(tmp_path
 def test_version_1_controller_files_still_load_and_score_exactly_as_before(tmp_path):
     from snakejax.control.gait import GaitConfig
 
-    v1 = json.loads(open("docs/controllers/default_seed0.json").read())
+    path_v1 = pathlib.Path(__file__).resolve().parents[1] / "docs/controllers/default_seed0.json"
+    v1 = json.loads(path_v1.read_text())
     assert v1["version"] == 1 and "steer_muscles" not in v1
-    saved = load_controller("docs/controllers/default_seed0.json")
+    saved = load_controller(path_v1)
     assert saved.layout == sj.ControllerLayout() and saved.spec == sj.WormSpec()
     np.testing.assert_array_equal(saved.params, v1["params"])
     path = tmp_path / "v2.json"
