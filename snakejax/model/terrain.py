@@ -46,6 +46,11 @@ class Terrain(eqx.Module):
     def normal(self, x: Float[ArrayLike, "*s"], y: Float[ArrayLike, "*s"]) -> tuple[Array, Array, Array]:
         """Outward unit normal ``(n_x, n_y, n_z)``, each broadcastable to the shape of ``x``."""
 
+    def ground(self, x, y) -> tuple[Array, tuple[Array, Array, Array]]:
+        """``(height, normal)`` at once (what contact asks for); a height field overrides it to
+        evaluate its surface once."""
+        return self.height(x, y), self.normal(x, y)
+
     def base_normal(self, x, y) -> tuple[Array, Array, Array]:
         """Unit normal of the base plane (default: the terrain's own normal)."""
         return self.normal(x, y)
@@ -113,9 +118,7 @@ class Plane(Terrain):
         return self.slope * jnp.asarray(x)
 
     def normal(self, x, y):
-        s = self.slope
-        inv = 1.0 / jnp.sqrt(1.0 + s * s)
-        return -s * inv, jnp.zeros_like(s), inv
+        return _plane_normal(self.slope)
 
     @property
     def batch_shape(self):
@@ -125,6 +128,18 @@ class Plane(Terrain):
 
 BUMP_HEIGHT, BUMP_WIDTH, BUMP_DENSITY = 0.05, 0.5, 0.5
 """Default bump field (length units; fraction of cells): bumps up to 5 % of the cube side, 1 wide."""
+
+
+def _plane_normal(slope):
+    """Unit normal ``(−s, 0, 1)/√(1 + s²)`` of a plane rising ``slope`` per unit +x."""
+    inv = 1.0 / jnp.sqrt(1.0 + slope * slope)
+    return -slope * inv, jnp.zeros_like(slope), inv
+
+
+def _gradient_normal(hx, hy):
+    """Unit normal ``(−h_x, −h_y, 1)/|·|`` of a surface z = h(x, y) from its gradient."""
+    inv = jax.lax.rsqrt(1.0 + hx * hx + hy * hy)
+    return -hx * inv, -hy * inv, inv
 
 
 def _scalar(name, x, minimum=None, positive=False):
@@ -236,19 +251,19 @@ class Bumps(Terrain):
                 hy = hy - 6.0 * g * dy * inv_w2
         return h, hx, hy
 
+    def ground(self, x, y):
+        h, hx, hy = self._field(x, y)
+        s = self.slope.astype(h.dtype)
+        return s * jnp.asarray(x) + h, _gradient_normal(hx + s, hy)
+
     def height(self, x, y):
-        h, _, _ = self._field(x, y)
-        return self.slope.astype(h.dtype) * jnp.asarray(x) + h
+        return self.ground(x, y)[0]
 
     def normal(self, x, y):
-        _, hx, hy = self._field(x, y)
-        hx = hx + self.slope.astype(hx.dtype)
-        inv = jax.lax.rsqrt(1.0 + hx * hx + hy * hy)
-        return -hx * inv, -hy * inv, inv
+        return self.ground(x, y)[1]
 
     def base_normal(self, x, y):
-        inv = 1.0 / jnp.sqrt(1.0 + self.slope * self.slope)
-        return -self.slope * inv, jnp.zeros_like(self.slope), inv
+        return _plane_normal(self.slope)
 
     def base_height(self, x, y):
         return self.slope * jnp.asarray(x)
@@ -329,13 +344,15 @@ class HeightField(Terrain):
                 hv = hv + ws[a] * dwt[b] * z
         return h, hu / self.spacing[0], hv / self.spacing[1]
 
+    def ground(self, x, y):
+        h, hx, hy = self._surface(x, y)
+        return h, _gradient_normal(hx, hy)
+
     def height(self, x, y):
         return self._surface(x, y)[0]
 
     def normal(self, x, y):
-        _, hx, hy = self._surface(x, y)
-        inv = jax.lax.rsqrt(1.0 + hx * hx + hy * hy)
-        return -hx * inv, -hy * inv, inv
+        return self.ground(x, y)[1]
 
     def base_normal(self, x, y):
         return 0.0, 0.0, 1.0

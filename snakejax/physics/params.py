@@ -92,5 +92,5 @@ class Params:
         """Height (like x) and unit normal (3 scalars) of the terrain at points (x, y)."""
         if self.slope is not None:
             return al.mul(self.slope, x), self.plane_normal
-        h = self.terrain.height(x, y)
-        return h, list(self.terrain.normal(x, y))
+        h, n = self.terrain.ground(x, y)
+        return h, list(n)
