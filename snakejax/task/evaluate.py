@@ -137,6 +137,75 @@ def compiled_evaluator(
     return _jit_sharded(_chunk_fn(spec, layout, config, n_steps, dtype), fast_math)
 
 
+ENGINES = ("auto", "kernel", "jax")
+"""Engines :func:`evaluate` runs: ``"kernel"`` (the fused CPU kernel generated from the
+engine, :mod:`snakejax.kernel`), ``"jax"`` (the XLA-compiled engine), ``"auto"`` (the
+kernel where it builds, else the JAX engine with one warning; ``SNAKEJAX_KERNEL=0`` picks
+the JAX engine)."""
+
+
+def _flat_ground(terrain, contact, f):
+    """Terrain and contact as (treedef, leaves) in dtype ``f``; a seeded terrain's own seed is
+    replaced by a scalar (each lane's seed is a kernel input)."""
+    if terrain.seeded:
+        terrain = terrain.reseeded(np.uint32(0))
+    tleaves, ttree = jax.tree_util.tree_flatten(jax_tree_cast(terrain, f))
+    cleaves, ctree = jax.tree_util.tree_flatten(jax_tree_cast(contact, f))
+    return ttree, ctree, [jnp.asarray(x) for x in tleaves], [jnp.asarray(x) for x in cleaves]
+
+
+@functools.lru_cache(maxsize=32)
+def kernel_evaluator(spec: WormSpec, layout: ControllerLayout, config: ObjectiveConfig, dtype: str, ground_avals,
+                     record_every: int | None = None):
+    """The fused CPU kernel of :func:`rollout` for one static configuration (cached; built on
+    first use, see :mod:`snakejax.kernel`).
+
+    ``ground_avals`` is ``(terrain treedef, contact treedef, ((shape, dtype), ...))`` of the
+    ground's leaves.  The kernel's runtime count is ``n_steps`` (``n_steps // record_every``
+    when recording).  Raises :class:`~snakejax.kernel.build.KernelUnavailable` or
+    :class:`~snakejax.kernel.codegen.UnsupportedPrimitive`.
+    """
+    from ..kernel import codegen
+    from ..kernel import rollout as kr
+
+    f = jnp.dtype(dtype)
+    ttree, ctree, avals = ground_avals
+    nt = ttree.num_leaves
+
+    def one(theta, seed, *shared):
+        terrain = jax.tree_util.tree_unflatten(ttree, shared[:nt])
+        contact = jax.tree_util.tree_unflatten(ctree, shared[nt:-1])
+        if terrain.seeded:
+            terrain = terrain.reseeded(seed)
+        system = ground_system(spec, contact, terrain, f)
+        n = codegen.RUNTIME_LENGTH * (record_every or 1)
+        return rollout(system, theta, shared[-1], n, layout=layout, config=config, record_every=record_every)
+
+    lane = [jnp.zeros(layout.n_params, f), jnp.zeros((), jnp.uint32)]
+    shared = [jnp.zeros(shape, d) for shape, d in avals] + [jnp.zeros((), f)]
+    return kr.make_kernel(one, lane, shared, f)
+
+
+def _kernel_for(engine, spec, layout, config, f, terrain, contact, record_every=None):
+    """(kernel, shared inputs), or None to use the JAX engine."""
+    from ..kernel import build, codegen
+
+    if engine not in ENGINES:
+        raise ValueError(f"engine must be one of {ENGINES}, got {engine!r}")
+    if engine == "jax" or (engine == "auto" and not build.enabled()):
+        return None
+    ttree, ctree, tl, cl = _flat_ground(terrain, contact, f)
+    avals = (ttree, ctree, tuple((tuple(x.shape), x.dtype.name) for x in tl + cl))
+    try:
+        kern = kernel_evaluator(spec, layout, config, f.name, avals, record_every)
+    except (build.KernelUnavailable, codegen.UnsupportedPrimitive) as e:
+        if engine == "kernel":
+            raise
+        build.warn_fallback(str(e).splitlines()[0] if str(e) else type(e).__name__)
+        return None
+    return kern, tl + cl
+
+
 def _check_dtype(dtype):
     f = jnp.dtype(jnp.result_type(float) if dtype is None else dtype)
     if not jnp.issubdtype(f, jnp.floating):
@@ -224,6 +293,7 @@ def evaluate(
     n_steps: int | None = None,
     chunk_size: int | None = None,
     validate: bool = True,
+    engine: str = "auto",
 ) -> Outcome:
     """Score a batch of flat controller vectors.
 
@@ -246,6 +316,10 @@ def evaluate(
         chunk_size: candidates per compiled call (default :func:`default_chunk`); results
             depend neither on B nor on the chunk size.
         validate: check ``params`` against the layout's bounds (raise ``ValueError``).
+        engine: ``"auto"`` (default), ``"kernel"`` or ``"jax"`` (:data:`ENGINES`).  The
+            kernel runs all B candidates in one call (``chunk_size`` is then unused); each
+            engine's bits depend neither on B nor on a candidate's position, but the two
+            engines round differently, so a chaotic score differs between them.
 
     Returns:
         :class:`~snakejax.task.objective.Outcome` with (B,) leaves ((), for a single vector;
@@ -272,6 +346,13 @@ def evaluate(
     seeds = _lane_seeds(terrain, n_cand, K)
     theta = np.repeat(theta, K, axis=0) if K > 1 else theta
     B = theta.shape[0]
+    kern = _kernel_for(engine, spec, layout, config, f, terrain, contact)
+    if kern is not None:
+        kernel, shared = kern
+        out = kernel.ffi([jnp.asarray(theta, f), jnp.asarray(seeds)], shared + [jnp.asarray(dt, f)], int(n_steps))
+        if K > 1:
+            out = jax.tree_util.tree_map(lambda x: jnp.reshape(x, (n_cand, K)), out)
+        return jax.tree_util.tree_map(lambda x: x[0], out) if single else out
     fn = compiled_evaluator(spec, layout, config, int(n_steps), f.name, _fast_math(chunk_size, terrain))
     pad = (-B) % chunk_size
     if pad:

@@ -1,0 +1,633 @@
+"""Lower a jaxpr to straight-line C++ over SIMD lanes.
+
+Every value of the jaxpr becomes, element by element, a C++ variable holding one SIMD vector
+of ``lanes`` candidates (GCC vector extensions, so the same source builds for AVX2, AVX-512
+or SSE).  Shape operations (slice, reshape, squeeze, stack, transpose, broadcast) cost
+nothing: they only rearrange the Python table of element names.  Elementwise primitives
+become one statement per element; reductions and small ``dot_general`` become sums written
+out in index order.  ``scan`` becomes a ``for`` loop over its carries; ``jit``,
+``custom_jvp_call``, ``custom_vjp_call`` and ``checkpoint`` are inlined; ``cond`` with a
+per-candidate index evaluates every branch and selects per lane.
+
+The scan whose length equals :data:`RUNTIME_LENGTH` runs for a runtime count (the kernel's
+``n_steps``), so one build serves every horizon.
+
+A primitive without a rule raises :class:`UnsupportedPrimitive` naming it; nothing is
+silently approximated.  Semantics follow XLA's: ``max``/``min`` propagate NaN, float→int
+conversion truncates, ``rem`` is C's ``fmod``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import numpy as np
+from jax.extend import core as jcore
+
+RUNTIME_LENGTH = 1_000_003
+"""Sentinel scan length: a scan this long loops ``n_steps`` times, a runtime argument."""
+
+
+class UnsupportedPrimitive(NotImplementedError):
+    """The jaxpr uses a primitive (or a form of one) the lowering has no rule for."""
+
+
+# dtype name -> (C scalar type, C vector type name)
+SCALAR = {
+    "float32": "float",
+    "float64": "double",
+    "int32": "int32_t",
+    "uint32": "uint32_t",
+    "int64": "int64_t",
+    "uint64": "uint64_t",
+    "bool": None,  # a mask vector: all-ones or zero per lane, as wide as the kernel's float
+}
+VEC = {"float32": "vf32", "float64": "vf64", "int32": "vi32", "uint32": "vu32", "int64": "vi64", "uint64": "vu64",
+       "bool": "vmask"}
+WIDTH = {"float32": 4, "float64": 8, "int32": 4, "uint32": 4, "int64": 8, "uint64": 8}
+SIGNED_MASK = {4: "vi32", 8: "vi64"}
+
+UNARY_FLOAT_FN = {  # primitive -> runtime helper applying libm per lane (vectorised by the compiler where it can)
+    "sqrt": "vsqrt", "exp": "vexp", "log": "vlog", "sin": "vsin", "cos": "vcos", "tan": "vtan", "tanh": "vtanh",
+    "asin": "vasin", "acos": "vacos", "atan": "vatan", "log1p": "vlog1p", "expm1": "vexpm1", "floor": "vfloor",
+    "ceil": "vceil", "round": "vround", "exp2": "vexp2", "cbrt": "vcbrt", "erf": "verf",
+}
+BINARY_OP = {"add": "+", "sub": "-", "mul": "*", "div": "/"}
+COMPARE = {"eq": "==", "ne": "!=", "lt": "<", "le": "<=", "gt": ">", "ge": ">="}
+BITWISE = {"and": "&", "or": "|", "xor": "^"}
+INLINE = {"jit": "jaxpr", "pjit": "jaxpr", "closed_call": "call_jaxpr", "core_call": "call_jaxpr",
+          "custom_jvp_call": "call_jaxpr", "custom_vjp_call": "call_jaxpr", "custom_vjp_call_jaxpr": "fun_jaxpr",
+          "checkpoint": "jaxpr", "remat": "jaxpr", "remat2": "jaxpr", "custom_lin": None}
+
+
+@dataclasses.dataclass
+class Value:
+    """An array of the jaxpr: a table of C element expressions and its dtype name."""
+
+    names: np.ndarray  # object array of str, the array's shape
+    dtype: str
+
+
+@dataclasses.dataclass
+class Recorded:
+    """A scan output stacked over the runtime-length loop: written to a record port, one row
+    per iteration, and only usable as an output of the kernel."""
+
+    index: int
+    shape: tuple[int, ...]  # one row
+    dtype: str
+
+
+def _jaxpr(x):
+    """(Jaxpr, consts) of a ClosedJaxpr or Jaxpr parameter."""
+    if hasattr(x, "consts"):
+        return x.jaxpr, list(x.consts)
+    return x, []
+
+
+class Lowering:
+    """Emit C++ statements for jaxprs; ``float_dtype`` sets the mask width."""
+
+    def __init__(self, float_dtype: str):
+        self.float_dtype = float_dtype
+        self.mask_width = WIDTH[float_dtype]
+        self.lines: list[str] = []
+        self.consts: list[str] = []
+        self._const_names: dict[tuple, str] = {}
+        self._n = 0
+        self.depth = 1
+        self.runtime_loops = 0
+        self.records: list[Recorded] = []
+
+    # -- emission ------------------------------------------------------------------------------------------------
+    def fresh(self, prefix="v") -> str:
+        self._n += 1
+        return f"{prefix}{self._n}"
+
+    def emit(self, line: str):
+        self.lines.append("  " * self.depth + line)
+
+    def let(self, dtype: str, expr: str) -> str:
+        name = self.fresh()
+        self.emit(f"const {VEC[dtype]} {name} = {expr};")
+        return name
+
+    def const(self, value, dtype: str) -> str:
+        """A splatted constant (deduplicated by its bits)."""
+        dtype = str(dtype)
+        if dtype not in VEC:
+            raise UnsupportedPrimitive(f"constant of dtype {dtype}")
+        arr = np.asarray(value, dtype=np.dtype(dtype) if dtype != "bool" else bool)
+        key = (dtype, arr.tobytes())
+        if key in self._const_names:
+            return self._const_names[key]
+        name = f"k{len(self._const_names)}"
+        self._const_names[key] = name
+        if dtype == "bool":
+            expr = f"splat<vmask>({-1 if bool(arr) else 0})"
+        elif dtype in ("float32", "float64"):
+            expr = f"splat<{VEC[dtype]}>({_float_literal(arr.item(), dtype)})"
+        else:
+            suffix = {"int32": "", "uint32": "u", "int64": "LL", "uint64": "ULL"}[dtype]
+            v = int(arr.item())
+            lit = f"({SCALAR[dtype]})({v}{suffix})" if not (dtype == "int32" and v == -(2**31)) else "INT32_MIN"
+            if dtype == "int64" and v == -(2**63):
+                lit = "INT64_MIN"
+            expr = f"splat<{VEC[dtype]}>({lit})"
+        self.consts.append(f"  const {VEC[dtype]} {name} = {expr};")
+        return name
+
+    def const_value(self, array) -> Value:
+        arr = np.asarray(array)
+        dtype = str(arr.dtype)
+        names = np.empty(arr.shape, object)
+        for idx in np.ndindex(arr.shape):
+            names[idx] = self.const(arr[idx], dtype)
+        return Value(names, dtype)
+
+    # -- masks ---------------------------------------------------------------------------------------------------
+    def to_mask(self, expr: str, operand_width: int) -> str:
+        """A comparison of ``operand_width``-byte elements as the canonical bool mask."""
+        if operand_width == self.mask_width:
+            return f"(vmask)({expr})"
+        return f"__builtin_convertvector({expr}, vmask)"
+
+    def mask_for(self, mask: str, dtype: str) -> str:
+        """The bool mask ``mask`` as a condition for selecting ``dtype`` elements."""
+        width = self.mask_width if dtype == "bool" else WIDTH[dtype]
+        if width == self.mask_width:
+            return mask
+        return f"__builtin_convertvector({mask}, {SIGNED_MASK[width]})"
+
+    # -- jaxpr ---------------------------------------------------------------------------------------------------
+    def read(self, env, v) -> Value:
+        if isinstance(v, jcore.Literal):
+            return self.const_value(np.asarray(v.val, dtype=v.aval.dtype))
+        x = env[v]
+        return x
+
+    def lower(self, jaxpr, consts, args: list[Value]) -> list[Value]:
+        env = {}
+        for v, c in zip(jaxpr.constvars, consts, strict=True):
+            env[v] = c if isinstance(c, Value) else self.const_value(np.asarray(c))
+        for v, a in zip(jaxpr.invars, args, strict=True):
+            if tuple(v.aval.shape) != a.names.shape:
+                raise ValueError(f"lowering: argument shape {a.names.shape} for {v.aval}")
+            env[v] = a
+        for eqn in jaxpr.eqns:
+            ins = [self.read(env, v) for v in eqn.invars]
+            if any(isinstance(x, Recorded) for x in ins):
+                raise UnsupportedPrimitive(f"{eqn.primitive.name} of a recorded (stacked) scan output")
+            outs = self.eqn(eqn, ins)
+            for v, o in zip(eqn.outvars, outs, strict=True):
+                if isinstance(o, Recorded):
+                    env[v] = o
+                    continue
+                if tuple(v.aval.shape) != o.names.shape:
+                    raise AssertionError(f"lowering {eqn.primitive.name}: shape {o.names.shape} != {v.aval.shape}")
+                env[v] = o
+        return [self.read(env, v) for v in jaxpr.outvars]
+
+    def eqn(self, eqn, ins: list[Value]) -> list[Value]:
+        name = eqn.primitive.name
+        p = eqn.params
+        out_avals = [v.aval for v in eqn.outvars]
+        if name in INLINE:
+            key = INLINE[name]
+            if key is None or key not in p:
+                raise UnsupportedPrimitive(name)
+            jaxpr, consts = _jaxpr(p[key])
+            return self.lower(jaxpr, consts, ins)
+        method = getattr(self, "p_" + name, None)
+        if method is not None:
+            return method(ins, p, out_avals)
+        if name in BINARY_OP:
+            return [self.elementwise(ins, out_avals[0], lambda a, b: f"{a} {BINARY_OP[name]} {b}")]
+        if name in COMPARE:
+            w = self.mask_width if ins[0].dtype == "bool" else WIDTH[ins[0].dtype]
+            return [self.elementwise(ins, out_avals[0], lambda a, b: self.to_mask(f"{a} {COMPARE[name]} {b}", w))]
+        if name in BITWISE:
+            return [self.elementwise(ins, out_avals[0], lambda a, b: f"{a} {BITWISE[name]} {b}")]
+        if name in UNARY_FLOAT_FN:
+            self._need_float(name, ins)
+            return [self.elementwise(ins, out_avals[0], lambda a: f"{UNARY_FLOAT_FN[name]}({a})")]
+        raise UnsupportedPrimitive(f"the kernel lowering has no rule for primitive {name!r}")
+
+    def _need_float(self, name, ins):
+        if ins[0].dtype not in ("float32", "float64"):
+            raise UnsupportedPrimitive(f"{name} on {ins[0].dtype}")
+
+    def elementwise(self, ins: list[Value], out_aval, fn) -> Value:
+        shape = tuple(out_aval.shape)
+        dtype = str(out_aval.dtype)
+        arrays = [np.broadcast_to(v.names, shape) for v in ins]
+        out = np.empty(shape, object)
+        for idx in np.ndindex(shape):
+            out[idx] = self.let(dtype, fn(*(a[idx] for a in arrays)))
+        return Value(out, dtype)
+
+    # -- elementwise rules ---------------------------------------------------------------------------------------
+    def p_neg(self, ins, p, out):
+        return [self.elementwise(ins, out[0], lambda a: f"-{a}")]
+
+    def p_not(self, ins, p, out):
+        return [self.elementwise(ins, out[0], lambda a: f"~{a}")]
+
+    def p_max(self, ins, p, out):
+        return [self.elementwise(ins, out[0], lambda a, b: f"vmax({a}, {b})")]
+
+    def p_min(self, ins, p, out):
+        return [self.elementwise(ins, out[0], lambda a, b: f"vmin({a}, {b})")]
+
+    def p_abs(self, ins, p, out):
+        return [self.elementwise(ins, out[0], lambda a: f"vabs({a})")]
+
+    def p_sign(self, ins, p, out):
+        return [self.elementwise(ins, out[0], lambda a: f"vsign({a})")]
+
+    def p_rsqrt(self, ins, p, out):
+        self._need_float("rsqrt", ins)
+        one = self.const(1, ins[0].dtype)
+        return [self.elementwise(ins, out[0], lambda a: f"{one} / vsqrt({a})")]
+
+    def p_logistic(self, ins, p, out):
+        self._need_float("logistic", ins)
+        one = self.const(1, ins[0].dtype)
+        return [self.elementwise(ins, out[0], lambda a: f"{one} / ({one} + vexp(-{a}))")]
+
+    def p_square(self, ins, p, out):
+        return [self.elementwise(ins, out[0], lambda a: f"{a} * {a}")]
+
+    def p_atan2(self, ins, p, out):
+        return [self.elementwise(ins, out[0], lambda a, b: f"vatan2({a}, {b})")]
+
+    def p_pow(self, ins, p, out):
+        if ins[1].dtype not in ("float32", "float64"):
+            raise UnsupportedPrimitive("pow with an integer exponent array")
+        return [self.elementwise(ins, out[0], lambda a, b: f"vpow({a}, {b})")]
+
+    def p_rem(self, ins, p, out):
+        if ins[0].dtype in ("float32", "float64"):
+            return [self.elementwise(ins, out[0], lambda a, b: f"vfmod({a}, {b})")]
+        return [self.elementwise(ins, out[0], lambda a, b: f"{a} % {b}")]
+
+    def p_integer_pow(self, ins, p, out):
+        y = int(p["y"])
+        dtype = ins[0].dtype
+        shape = tuple(out[0].shape)
+        res = np.empty(shape, object)
+        for idx in np.ndindex(shape):
+            x = ins[0].names[idx]
+            acc = None
+            base, e = x, abs(y)
+            while e:  # exponentiation by squaring, as XLA does
+                if e & 1:
+                    acc = base if acc is None else self.let(dtype, f"{acc} * {base}")
+                e >>= 1
+                if e:
+                    base = self.let(dtype, f"{base} * {base}")
+            acc = self.const(1, dtype) if acc is None else acc
+            res[idx] = self.let(dtype, f"{self.const(1, dtype)} / {acc}") if y < 0 else acc
+        return [Value(res, dtype)]
+
+    def p_is_finite(self, ins, p, out):
+        w = WIDTH[ins[0].dtype]
+        return [self.elementwise(ins, out[0], lambda a: self.to_mask(f"({a} - {a}) == ({a} - {a})", w))]
+
+    def p_clamp(self, ins, p, out):
+        return [self.elementwise(ins, out[0], lambda lo, x, hi: f"vmin(vmax({x}, {lo}), {hi})")]
+
+    def p_nextafter(self, ins, p, out):
+        raise UnsupportedPrimitive("nextafter")
+
+    def p_select_n(self, ins, p, out):
+        pred, cases = ins[0], ins[1:]
+        dtype = cases[0].dtype
+        if pred.dtype == "bool":
+            if len(cases) != 2:
+                raise UnsupportedPrimitive("select_n with a bool predicate and more than two cases")
+            return [self.elementwise(ins, out[0],
+                                     lambda m, a, b: f"{self.mask_for(m, dtype)} ? {b} : {a}")]
+
+        def sel(i, *cs):
+            expr = cs[0]
+            for k in range(1, len(cs)):
+                m = self.to_mask(f"{i} == {self.const(k, pred.dtype)}", WIDTH[pred.dtype])
+                expr = f"({self.mask_for(m, dtype)} ? {cs[k]} : {expr})"
+            return expr
+
+        return [self.elementwise(ins, out[0], sel)]
+
+    def p_convert_element_type(self, ins, p, out):
+        src, dst = ins[0].dtype, str(p["new_dtype"])
+        if dst not in VEC:
+            raise UnsupportedPrimitive(f"convert_element_type to {dst}")
+        if src == dst:
+            return [Value(ins[0].names.copy(), dst)]
+        if src == "bool":
+            one, zero = self.const(1, dst), self.const(0, dst)
+            return [self.elementwise(ins, out[0], lambda a: f"{self.mask_for(a, dst)} ? {one} : {zero}")]
+        if dst == "bool":
+            zero = self.const(0, src)
+            return [self.elementwise(ins, out[0], lambda a: self.to_mask(f"{a} != {zero}", WIDTH[src]))]
+        return [self.elementwise(ins, out[0], lambda a: f"__builtin_convertvector({a}, {VEC[dst]})")]
+
+    def p_bitcast_convert_type(self, ins, p, out):
+        src, dst = ins[0].dtype, str(p["new_dtype"])
+        if dst not in VEC or src == "bool" or dst == "bool" or WIDTH[src] != WIDTH[dst]:
+            raise UnsupportedPrimitive(f"bitcast_convert_type {src} -> {dst}")
+        return [self.elementwise(ins, out[0], lambda a: f"({VEC[dst]})({a})")]
+
+    def _shift(self, ins, out, op, unsigned):
+        dtype = ins[0].dtype
+        if dtype not in ("int32", "uint32", "int64", "uint64"):
+            raise UnsupportedPrimitive(f"shift on {dtype}")
+        if unsigned and dtype.startswith("int"):
+            u = "vu" + dtype[3:]
+            return [self.elementwise(ins, out[0], lambda a, b: f"({VEC[dtype]})(({u})({a}) {op} ({u})({b}))")]
+        return [self.elementwise(ins, out[0], lambda a, b: f"{a} {op} {b}")]
+
+    def p_shift_left(self, ins, p, out):
+        return self._shift(ins, out, "<<", False)
+
+    def p_shift_right_logical(self, ins, p, out):
+        return self._shift(ins, out, ">>", True)
+
+    def p_shift_right_arithmetic(self, ins, p, out):
+        dtype = ins[0].dtype
+        if dtype.startswith("uint"):
+            s = "vi" + dtype[4:]
+            return [self.elementwise(ins, out[0], lambda a, b: f"({VEC[dtype]})(({s})({a}) >> ({s})({b}))")]
+        return self._shift(ins, out, ">>", False)
+
+    # -- shapes (no code) ----------------------------------------------------------------------------------------
+    def p_squeeze(self, ins, p, out):
+        return [Value(np.reshape(ins[0].names, out[0].shape), ins[0].dtype)]
+
+    def p_reshape(self, ins, p, out):
+        if p.get("dimensions") not in (None, ()):
+            raise UnsupportedPrimitive("reshape with dimensions")
+        return [Value(np.reshape(ins[0].names, out[0].shape), ins[0].dtype)]
+
+    def p_expand_dims(self, ins, p, out):
+        return [Value(np.reshape(ins[0].names, out[0].shape), ins[0].dtype)]
+
+    def p_broadcast_in_dim(self, ins, p, out):
+        shape, dims = tuple(p["shape"]), tuple(p["broadcast_dimensions"])
+        x = ins[0].names
+        view = np.reshape(x, [x.shape[dims.index(i)] if i in dims else 1 for i in range(len(shape))])
+        return [Value(np.array(np.broadcast_to(view, shape)), ins[0].dtype)]
+
+    def p_transpose(self, ins, p, out):
+        return [Value(np.transpose(ins[0].names, p["permutation"]), ins[0].dtype)]
+
+    def p_slice(self, ins, p, out):
+        strides = p.get("strides") or (1,) * len(p["start_indices"])
+        idx = tuple(slice(s, e, k) for s, e, k in zip(p["start_indices"], p["limit_indices"], strides, strict=True))
+        return [Value(ins[0].names[idx], ins[0].dtype)]
+
+    def p_concatenate(self, ins, p, out):
+        return [Value(np.concatenate([v.names for v in ins], axis=p["dimension"]), out[0].dtype.name)]
+
+    def p_stack(self, ins, p, out):
+        return [Value(np.stack([v.names for v in ins], axis=p["axis"]), out[0].dtype.name)]
+
+    def p_split(self, ins, p, out):
+        edges = np.cumsum(p["sizes"])[:-1]
+        return [Value(a, ins[0].dtype) for a in np.split(ins[0].names, edges, axis=p["axis"])]
+
+    def p_rev(self, ins, p, out):
+        x = ins[0].names
+        idx = tuple(slice(None, None, -1) if i in p["dimensions"] else slice(None) for i in range(x.ndim))
+        return [Value(x[idx], ins[0].dtype)]
+
+    def p_iota(self, ins, p, out):
+        shape, dim = tuple(p["shape"]), p["dimension"]
+        vals = np.broadcast_to(np.reshape(np.arange(shape[dim]), [-1 if i == dim else 1 for i in range(len(shape))]),
+                               shape).astype(p["dtype"])
+        return [self.const_value(vals)]
+
+    def p_copy(self, ins, p, out):
+        return [ins[0]]
+
+    p_copy_p = p_copy
+
+    def p_optimization_barrier(self, ins, p, out):
+        return ins
+
+    def p_pad(self, ins, p, out):
+        x, pv = ins[0].names, ins[1].names[()]
+        cfg = p["padding_config"]
+        if any(interior for _, _, interior in cfg) or any(lo < 0 or hi < 0 for lo, hi, _ in cfg):
+            raise UnsupportedPrimitive("pad with interior or negative padding")
+        res = np.full(out[0].shape, pv, object)
+        res[tuple(slice(lo, lo + n) for (lo, _, _), n in zip(cfg, x.shape, strict=True))] = x
+        return [Value(res, ins[0].dtype)]
+
+    # -- reductions ----------------------------------------------------------------------------------------------
+    def _reduce(self, ins, p, out, combine):
+        x, axes = ins[0].names, tuple(p["axes"])
+        dtype = str(out[0].dtype)
+        moved = np.moveaxis(x, axes, tuple(range(len(axes))))
+        flat = np.reshape(moved, (-1,) + moved.shape[len(axes):])
+        res = np.empty(flat.shape[1:], object)
+        for idx in np.ndindex(res.shape):
+            acc = flat[(0,) + idx]
+            for k in range(1, flat.shape[0]):
+                acc = self.let(dtype, combine(acc, flat[(k,) + idx]))
+            res[idx] = acc
+        return [Value(res, dtype)]
+
+    def p_reduce_sum(self, ins, p, out):
+        return self._reduce(ins, p, out, lambda a, b: f"{a} + {b}")
+
+    def p_reduce_max(self, ins, p, out):
+        return self._reduce(ins, p, out, lambda a, b: f"vmax({a}, {b})")
+
+    def p_reduce_min(self, ins, p, out):
+        return self._reduce(ins, p, out, lambda a, b: f"vmin({a}, {b})")
+
+    def p_reduce_prod(self, ins, p, out):
+        return self._reduce(ins, p, out, lambda a, b: f"{a} * {b}")
+
+    def p_reduce_and(self, ins, p, out):
+        return self._reduce(ins, p, out, lambda a, b: f"{a} & {b}")
+
+    def p_reduce_or(self, ins, p, out):
+        return self._reduce(ins, p, out, lambda a, b: f"{a} | {b}")
+
+    def p_dot_general(self, ins, p, out):
+        (lc, rc), (lb, rb) = p["dimension_numbers"]
+        a, b = ins[0].names, ins[1].names
+        dtype = str(out[0].dtype)
+        if ins[0].dtype != dtype or ins[1].dtype != dtype:
+            raise UnsupportedPrimitive("dot_general with mixed dtypes")
+        lf = [d for d in range(a.ndim) if d not in lc and d not in lb]
+        rf = [d for d in range(b.ndim) if d not in rc and d not in rb]
+        A = np.transpose(a, list(lb) + lf + list(lc))
+        B = np.transpose(b, list(rb) + rf + list(rc))
+        nb, nc = len(lb), len(lc)
+        csh = A.shape[A.ndim - nc:]
+        res = np.empty(out[0].shape, object)
+        for idx in np.ndindex(res.shape):
+            bi, li, ri = idx[:nb], idx[nb:nb + len(lf)], idx[nb + len(lf):]
+            terms = [f"{A[bi + li + c]} * {B[bi + ri + c]}" for c in np.ndindex(csh)]
+            acc = self.let(dtype, terms[0]) if terms else self.const(0, dtype)
+            for t in terms[1:]:
+                acc = self.let(dtype, f"{acc} + {t}")
+            res[idx] = acc
+        return [Value(res, dtype)]
+
+    # -- control flow --------------------------------------------------------------------------------------------
+    def p_cond(self, ins, p, out):
+        index, ops = ins[0], ins[1:]
+        results = [self.lower(*_jaxpr(br), ops) for br in p["branches"]]
+        if len(results) == 1:
+            return results[0]
+        merged = []
+        for k, av in enumerate(out):
+            dtype = str(av.dtype)
+            res = np.empty(tuple(av.shape), object)
+            for idx in np.ndindex(res.shape):
+                expr = results[0][k].names[idx]
+                for b in range(1, len(results)):
+                    if index.dtype == "bool":
+                        m = index.names[()]
+                    else:
+                        m = self.to_mask(f"{index.names[()]} == {self.const(b, index.dtype)}", WIDTH[index.dtype])
+                    expr = f"({self.mask_for(m, dtype)} ? {results[b][k].names[idx]} : {expr})"
+                res[idx] = expr if len(results) == 1 else self.let(dtype, expr)
+            merged.append(Value(res, dtype))
+        return merged
+
+    def p_scan(self, ins, p, out):
+        jaxpr, consts = _jaxpr(p["jaxpr"])
+        nc, ncar, length = p["num_consts"], p["num_carry"], int(p["length"])
+        if p.get("reverse"):
+            raise UnsupportedPrimitive("reverse scan")
+        cvals, init, xs = ins[:nc], ins[nc:nc + ncar], ins[nc + ncar:]
+        if length == RUNTIME_LENGTH:
+            bound = "n_steps"
+            self.runtime_loops += 1
+        else:
+            bound = str(length)
+        if xs:
+            raise UnsupportedPrimitive("scan over xs (only carried loops are lowered)")
+        carries = []
+        for v in init:
+            names = np.empty(v.names.shape, object)
+            for idx in np.ndindex(v.names.shape):
+                names[idx] = self.fresh("c")
+                self.emit(f"{VEC[v.dtype]} {names[idx]} = {v.names[idx]};")
+            carries.append(Value(names, v.dtype))
+        ys_avals = out[ncar:]
+        runtime = length == RUNTIME_LENGTH
+        if ys_avals and not runtime and length != 1:
+            raise UnsupportedPrimitive("scan with stacked outputs over a static length > 1")
+        ys_store = []
+        for a in ys_avals if runtime else ():
+            rec = Recorded(len(self.records), tuple(a.shape[1:]), str(a.dtype))
+            self.records.append(rec)
+            ys_store.append(rec)
+        for a in () if runtime else ys_avals:
+            names = np.empty(tuple(a.shape), object)
+            for idx in np.ndindex(names.shape):
+                names[idx] = self.fresh("y")
+                self.emit(f"{VEC[str(a.dtype)]} {names[idx]};")
+            ys_store.append(Value(names, str(a.dtype)))
+        it = self.fresh("it")
+        self.emit(f"for (int64_t {it} = 0; {it} < {bound}; ++{it}) {{")
+        self.depth += 1
+        body_out = self.lower(jaxpr, consts, list(cvals) + carries)
+        new_c, ys = body_out[:ncar], body_out[ncar:]
+        tmps = []
+        for c, n in zip(carries, new_c, strict=True):
+            t = np.empty(c.names.shape, object)
+            for idx in np.ndindex(t.shape):
+                t[idx] = self.let(c.dtype, n.names[idx])
+            tmps.append(t)
+        for c, t in zip(carries, tmps, strict=True):
+            for idx in np.ndindex(t.shape):
+                self.emit(f"{c.names[idx]} = {t[idx]};")
+        for store, y in zip(ys_store, ys, strict=True):
+            if isinstance(store, Recorded):
+                size = int(np.prod(store.shape, dtype=np.int64))
+                ptr = f"(({VEC[store.dtype]}*)out[NREG + {store.index}])"
+                for e, idx in enumerate(np.ndindex(y.names.shape)):
+                    self.emit(f"{ptr}[{it} * {size} + {e}] = {y.names[idx]};")
+                continue
+            for idx in np.ndindex(y.names.shape):
+                self.emit(f"{store.names[(0,) + idx]} = {y.names[idx]};")
+        self.depth -= 1
+        self.emit("}")
+        return carries + ys_store
+
+
+def _float_literal(x: float, dtype: str) -> str:
+    s = "f" if dtype == "float32" else ""
+    if math.isnan(x):
+        return f"__builtin_nan{s}(\"\")"
+    if math.isinf(x):
+        return ("-" if x < 0 else "") + f"__builtin_inf{s}()"
+    return float.hex(float(x)) + s
+
+
+@dataclasses.dataclass(frozen=True)
+class Port:
+    """One input or output of the kernel: element count and dtype; inputs are per candidate
+    (``lane``) or shared by every candidate."""
+
+    shape: tuple[int, ...]
+    dtype: str
+    lane: bool = True
+    rows: bool = False  # an output with one row per iteration of the runtime loop (records)
+
+    @property
+    def size(self) -> int:
+        return int(np.prod(self.shape, dtype=np.int64))
+
+
+def lower_function(closed_jaxpr, inputs: list[Port], float_dtype: str, name: str = "kernel_group"):
+    """C++ source of ``void name(const void* const* in, void* const* out, int64_t n_steps)``.
+
+    ``in[k]`` holds input k as ``size`` consecutive vectors of lanes (the driver gathers
+    candidates into lanes and splats shared inputs); ``out[k]`` receives output k the same
+    way.  Returns ``(source, outputs)`` with the output :class:`Port`s.
+    """
+    jaxpr, consts = closed_jaxpr.jaxpr, closed_jaxpr.consts
+    low = Lowering(float_dtype)
+    args = []
+    for k, (v, port) in enumerate(zip(jaxpr.invars, inputs, strict=True)):
+        if tuple(v.aval.shape) != port.shape or str(v.aval.dtype) != port.dtype:
+            raise ValueError(f"input {k}: port {port} does not match {v.aval}")
+        names = np.empty(port.shape, object)
+        vec = VEC[port.dtype]
+        low.emit(f"const {vec}* in{k} = (const {vec}*)in[{k}];")
+        for e, idx in enumerate(np.ndindex(port.shape)):
+            names[idx] = f"in{k}[{e}]"
+        args.append(Value(names, port.dtype))
+    # Read every input element once into a local (the compiler keeps them in registers or L1).
+    local_args = []
+    for a in args:
+        names = np.empty(a.names.shape, object)
+        for idx in np.ndindex(a.names.shape):
+            names[idx] = low.let(a.dtype, a.names[idx])
+        local_args.append(Value(names, a.dtype))
+    results = low.lower(jaxpr, consts, local_args)
+    regular = [r for r in results if not isinstance(r, Recorded)]
+    recorded = [r for r in results if isinstance(r, Recorded)]
+    if [r.index for r in recorded] != list(range(len(low.records))) or results[:len(regular)] != regular:
+        raise UnsupportedPrimitive("recorded outputs must be the kernel's last outputs, each once, in order")
+    outputs = []
+    for k, r in enumerate(regular):
+        vec = VEC[r.dtype]
+        low.emit(f"{vec}* out{k} = ({vec}*)out[{k}];")
+        for e, idx in enumerate(np.ndindex(r.names.shape)):
+            low.emit(f"out{k}[{e}] = {r.names[idx]};")
+        outputs.append(Port(tuple(r.names.shape), r.dtype))
+    outputs += [Port(r.shape, r.dtype, rows=True) for r in recorded]
+    body = "\n".join(low.consts + low.lines).replace("NREG + ", f"{len(regular)} + ")
+    src = (f"static void {name}(const void* const* in, void* const* out, int64_t n_steps) {{\n"
+           f"  (void)n_steps;\n{body}\n}}\n")
+    return src, outputs, low.runtime_loops

@@ -1,0 +1,159 @@
+"""The scored rollout as a fused CPU kernel, generated from the JAX definition.
+
+:func:`kernel_evaluator` traces the very function the JAX evaluator runs
+(:func:`snakejax.task.objective.rollout` of one candidate on ``ground_system``: tent
+controller, march/pause switching, the objective monitor, blow-up freeze, the clock) to a
+jaxpr, lowers it with :mod:`snakejax.kernel.codegen` to C++ over SIMD lanes, builds it
+(:mod:`snakejax.kernel.build`) and calls it from ``jax.jit`` through ``jax.ffi``.  The
+physics is never written twice: change the engine and the kernel follows on the next call.
+
+The trace runs with :data:`snakejax.physics.algebra.BARRIERS` off: the barriers are hints
+for XLA's fusion and never change a value.  The step count is a runtime argument (the
+sentinel :data:`~snakejax.kernel.codegen.RUNTIME_LENGTH`), so one build serves every
+horizon; the worm spec, layout, objective config, dtype and the terrain's structure are
+static (one build each).
+
+Reverse mode: the returned function is a ``jax.custom_vjp`` whose backward pass is the
+pure-JAX engine's (the same jaxpr, differentiated by JAX), so ``jax.grad`` through a
+kernel evaluation gives the JAX engine's gradient.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import dataclasses
+import functools
+import os
+import time
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from ..physics import algebra as al
+from . import build, codegen
+
+
+@contextlib.contextmanager
+def _no_barriers():
+    old = al.BARRIERS
+    al.BARRIERS = False
+    try:
+        yield
+    finally:
+        al.BARRIERS = old
+
+
+def default_threads() -> int:
+    """Threads a kernel call uses: ``$SNAKEJAX_THREADS``, else the CPUs this process may use."""
+    env = os.environ.get("SNAKEJAX_THREADS")
+    if env:
+        n = int(env)
+        if n < 1:
+            raise ValueError(f"SNAKEJAX_THREADS must be a positive integer, got {env!r}")
+        return n
+    try:
+        return len(os.sched_getaffinity(0))
+    except AttributeError:  # pragma: no cover - not Linux
+        return os.cpu_count() or 1
+
+
+@dataclasses.dataclass(frozen=True)
+class Kernel:
+    """A built kernel: ``lanes`` candidates per vector, its FFI target, ports and source."""
+
+    target: str
+    library: str
+    lanes: int
+    inputs: tuple
+    outputs: tuple
+    out_tree: object
+    source: str
+    build_seconds: float
+
+    @staticmethod
+    def _out_shape(port, C: int, n_steps: int) -> tuple[int, ...]:
+        return (C,) + ((int(n_steps),) if port.rows else ()) + port.shape
+
+    def ffi(self, lane_args, shared_args, n_steps: int, threads: int | None = None):
+        """Call through ``jax.ffi`` (traceable): lane args (C, ...), shared args as ports say."""
+        args = list(lane_args) + list(shared_args)
+        C = int(jnp.shape(args[0])[0])
+        out_types = [jax.ShapeDtypeStruct(self._out_shape(p, C, n_steps), jnp.dtype(p.dtype)) for p in self.outputs]
+        call = jax.ffi.ffi_call(self.target, out_types)
+        outs = call(*args, n_steps=np.int64(n_steps), threads=np.int64(threads or default_threads()))
+        return jax.tree_util.tree_unflatten(self.out_tree, outs)
+
+    def numpy(self, lane_args, shared_args, n_steps: int, threads: int | None = None):
+        """Call the library directly with numpy arrays (no XLA; used by benchmarks)."""
+        import ctypes
+
+        args = [np.ascontiguousarray(a, dtype=p.dtype) for a, p in zip(list(lane_args) + list(shared_args),
+                                                                        self.inputs, strict=True)]
+        C = args[0].shape[0]
+        outs = [np.empty(self._out_shape(p, C, n_steps), p.dtype) for p in self.outputs]
+        ins = (ctypes.c_void_p * len(args))(*[a.ctypes.data for a in args])
+        ots = (ctypes.c_void_p * len(outs))(*[o.ctypes.data for o in outs])
+        rc = build.load(self.library).snakejax_run(C, ctypes.cast(ins, ctypes.c_void_p),
+                                                   ctypes.cast(ots, ctypes.c_void_p), int(n_steps),
+                                                   int(threads or default_threads()))
+        if rc != 0:
+            raise RuntimeError(f"snakejax kernel returned {rc}")
+        return jax.tree_util.tree_unflatten(self.out_tree, outs)
+
+
+def lanes_for(dtype) -> int:
+    return build.vector_bytes() // jnp.dtype(dtype).itemsize
+
+
+def generate(fn, lane_examples, shared_examples, dtype):
+    """Trace ``fn(*lane, *shared)`` for one candidate and lower it.
+
+    Returns ``(group_source, inputs, outputs, out_tree)``.
+    """
+    with _no_barriers():
+        closed, out_shape = jax.make_jaxpr(fn, return_shape=True)(*lane_examples, *shared_examples)
+    from jax._src.interpreters import partial_eval as pe
+
+    jaxpr, used = pe.dce_jaxpr(closed.jaxpr, [True] * len(closed.jaxpr.outvars), instantiate=True)
+    if not all(used):  # keep every input port (the caller passes them all)
+        jaxpr, _ = pe.dce_jaxpr(closed.jaxpr, [True] * len(closed.jaxpr.outvars), instantiate=[True] * len(used))
+    closed = jax.extend.core.ClosedJaxpr(jaxpr, closed.consts)
+    ports = []
+    for x in lane_examples:
+        ports.append(codegen.Port(tuple(np.shape(x)), str(jnp.asarray(x).dtype), True))
+    for x in shared_examples:
+        ports.append(codegen.Port(tuple(np.shape(x)), str(jnp.asarray(x).dtype), False))
+    src, outputs, n_runtime = codegen.lower_function(closed, ports, jnp.dtype(dtype).name)
+    if n_runtime != 1:
+        raise codegen.UnsupportedPrimitive(f"expected one step loop of the runtime length, found {n_runtime}")
+    out_tree = jax.tree_util.tree_structure(out_shape)
+    return src, ports, outputs, out_tree
+
+
+def make_kernel(fn, lane_examples, shared_examples, dtype) -> Kernel:
+    """Generate, build (cached) and register the kernel of ``fn``."""
+    src, ins, outs, tree = generate(fn, lane_examples, shared_examples, dtype)
+    lanes = lanes_for(dtype)
+    bits = 8 * jnp.dtype(dtype).itemsize
+    t0 = time.perf_counter()
+    try:  # glibc's libmvec for sin, cos, exp, ...; without it, libm per lane
+        source = build.compose(src, ins, outs, lanes, bits, mvec=True)
+        lib = build.build(source, libs=("-lmvec", "-lm"))
+    except build.KernelUnavailable:
+        if not build.enabled() or build.compiler() is None:
+            raise
+        source = build.compose(src, ins, outs, lanes, bits, mvec=False)
+        lib = build.build(source, libs=("-lm",))
+    seconds = time.perf_counter() - t0
+    target = _register(str(lib))
+    return Kernel(target=target, library=str(lib), lanes=lanes, inputs=tuple(ins), outputs=tuple(outs),
+                  out_tree=tree, source=source, build_seconds=seconds)
+
+
+@functools.lru_cache(maxsize=64)
+def _register(path: str) -> str:
+    lib = build.load(path)
+    name = "snakejax_" + os.path.basename(path).split("_", 1)[1].split(".")[0]
+    jax.ffi.register_ffi_target(name, jax.ffi.pycapsule(lib.snakejax_ffi), platform="cpu")
+    return name
