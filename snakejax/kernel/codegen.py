@@ -481,23 +481,46 @@ class Lowering:
 
     # -- control flow --------------------------------------------------------------------------------------------
     def p_cond(self, ins, p, out):
+        """Each branch runs only if some lane of the group takes it; lanes then select."""
         index, ops = ins[0], ins[1:]
-        results = [self.lower(*_jaxpr(br), ops) for br in p["branches"]]
-        if len(results) == 1:
-            return results[0]
+        branches = p["branches"]
+        if len(branches) == 1:
+            return self.lower(*_jaxpr(branches[0]), ops)
+        i = index.names[()]
+        masks = []
+        for b in range(len(branches)):
+            if index.dtype == "bool":
+                masks.append(i if b else f"~{i}")
+            else:
+                masks.append(self.let("bool", self.to_mask(f"{i} == {self.const(b, index.dtype)}", WIDTH[index.dtype])))
+        slots = []  # per branch, per output: element variables assigned inside the branch
+        for b, br in enumerate(branches):
+            outs = []
+            for av in out:
+                dtype = str(av.dtype)
+                names = np.empty(tuple(av.shape), object)
+                for idx in np.ndindex(names.shape):
+                    names[idx] = self.fresh("r")
+                    self.emit(f"{VEC[dtype]} {names[idx]}{{}};")
+                outs.append(Value(names, dtype))
+            self.emit(f"if (any_lane({masks[b]})) {{")
+            self.depth += 1
+            res = self.lower(*_jaxpr(br), ops)
+            for slot, r in zip(outs, res, strict=True):
+                for idx in np.ndindex(slot.names.shape):
+                    self.emit(f"{slot.names[idx]} = {r.names[idx]};")
+            self.depth -= 1
+            self.emit("}")
+            slots.append(outs)
         merged = []
         for k, av in enumerate(out):
             dtype = str(av.dtype)
             res = np.empty(tuple(av.shape), object)
             for idx in np.ndindex(res.shape):
-                expr = results[0][k].names[idx]
-                for b in range(1, len(results)):
-                    if index.dtype == "bool":
-                        m = index.names[()]
-                    else:
-                        m = self.to_mask(f"{index.names[()]} == {self.const(b, index.dtype)}", WIDTH[index.dtype])
-                    expr = f"({self.mask_for(m, dtype)} ? {results[b][k].names[idx]} : {expr})"
-                res[idx] = expr if len(results) == 1 else self.let(dtype, expr)
+                expr = slots[0][k].names[idx]
+                for b in range(1, len(branches)):
+                    expr = f"({self.mask_for(masks[b], dtype)} ? {slots[b][k].names[idx]} : {expr})"
+                res[idx] = self.let(dtype, expr)
             merged.append(Value(res, dtype))
         return merged
 

@@ -9,13 +9,17 @@
 // Groups never interact, so a candidate's result depends neither on its group, nor on the
 // batch size, nor on the thread count.
 #include <algorithm>
+#include <atomic>
 #include <string>
 #include <thread>
 #include <vector>
 
 namespace snakejax {
 
-static void run_groups(int64_t C, const void* const* in, void* const* out, int64_t n_steps, int64_t g0, int64_t g1) {
+// Runs groups taken from `next` until none is left (groups cost different amounts: a group
+// off the ground skips contact work, so threads take groups dynamically).
+static void run_groups(int64_t C, const void* const* in, void* const* out, int64_t n_steps, std::atomic<int64_t>* next,
+                       int64_t groups) {
   std::vector<std::vector<unsigned char>> ibuf(N_IN), obuf(N_OUT);
   const void* ip[N_IN > 0 ? N_IN : 1];
   void* op[N_OUT > 0 ? N_OUT : 1];
@@ -27,7 +31,7 @@ static void run_groups(int64_t C, const void* const* in, void* const* out, int64
     obuf[k].resize(OUT_PORTS[k].size * (OUT_PORTS[k].rows ? n_steps : 1) * W * OUT_PORTS[k].vec_bytes + 64);
     op[k] = (void*)(((uintptr_t)obuf[k].data() + 63) & ~(uintptr_t)63);
   }
-  for (int64_t g = g0; g < g1; ++g) {
+  for (int64_t g; (g = next->fetch_add(1)) < groups;) {
     for (int k = 0; k < N_IN; ++k) {
       const Port& p = IN_PORTS[k];
       const unsigned char* src = (const unsigned char*)in[k];
@@ -70,15 +74,14 @@ static void run_groups(int64_t C, const void* const* in, void* const* out, int64
 static void run(int64_t C, const void* const* in, void* const* out, int64_t n_steps, int64_t threads) {
   int64_t groups = (C + W - 1) / W;
   threads = std::max<int64_t>(1, std::min<int64_t>(threads, groups));
+  std::atomic<int64_t> next{0};
   if (threads == 1) {
-    run_groups(C, in, out, n_steps, 0, groups);
+    run_groups(C, in, out, n_steps, &next, groups);
     return;
   }
   std::vector<std::thread> pool;
-  for (int64_t t = 0; t < threads; ++t) {
-    int64_t g0 = groups * t / threads, g1 = groups * (t + 1) / threads;
-    pool.emplace_back(run_groups, C, in, out, n_steps, g0, g1);
-  }
+  for (int64_t t = 1; t < threads; ++t) pool.emplace_back(run_groups, C, in, out, n_steps, &next, groups);
+  run_groups(C, in, out, n_steps, &next, groups);
   for (auto& th : pool) th.join();
 }
 

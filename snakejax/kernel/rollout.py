@@ -35,13 +35,14 @@ from . import build, codegen
 
 
 @contextlib.contextmanager
-def _no_barriers():
-    old = al.BARRIERS
-    al.BARRIERS = False
+def _kernel_trace():
+    """Trace as the kernel wants: no XLA fusion barriers, contact under per-point branches."""
+    old = al.BARRIERS, al.POINT_BRANCHES
+    al.BARRIERS, al.POINT_BRANCHES = False, True
     try:
         yield
     finally:
-        al.BARRIERS = old
+        al.BARRIERS, al.POINT_BRANCHES = old
 
 
 def default_threads() -> int:
@@ -111,7 +112,7 @@ def generate(fn, lane_examples, shared_examples, dtype):
 
     Returns ``(group_source, inputs, outputs, out_tree)``.
     """
-    with _no_barriers():
+    with _kernel_trace():
         closed, out_shape = jax.make_jaxpr(fn, return_shape=True)(*lane_examples, *shared_examples)
     from jax._src.interpreters import partial_eval as pe
 

@@ -44,6 +44,12 @@ static inline V splat(S s) {
   return v;
 }
 
+// Whether any lane of a mask is set (a branch some candidate of the group takes).
+static inline bool any_lane(vmask m) {
+  vmask z = splat<vmask>(0);
+  return std::memcmp(&m, &z, sizeof m) != 0;
+}
+
 // XLA semantics: max/min propagate NaN (a NaN in either operand gives NaN).
 template <class V>
 static inline V vmax(V a, V b) { return (a > b) | (a != a) ? a : b; }

@@ -290,7 +290,13 @@ def stack_like(xs, like):
 # -------------------------------------------------------------------------------------------
 
 BARRIERS = True
-"""Whether :func:`barrier` materialises (``experiments/profile_step.py`` toggles it)."""
+"""Whether :func:`barrier` materialises (``experiments/profile_step.py`` toggles it; the
+fused kernel traces without them: they are fusion hints for XLA and never change a value)."""
+
+POINT_BRANCHES = False
+"""Whether a single candidate's contact law runs under one ``lax.cond`` per point
+(:func:`snakejax.physics.contact.contact_wrenches`).  Off for XLA; the fused kernel traces
+with it on and lowers each conditional to a branch that lane groups off contact skip."""
 
 
 def barrier(tree):

@@ -44,6 +44,31 @@ def contact_wrenches(prm: Params, kin: Kinematics, anchor):
     # point) is cheaper than writing and re-reading nine (nb, P, *batch) arrays.
     h, n = prm.ground(pw[0], pw[1])
     depth = al.mul(al.sub(h, pw[2]), n[2])
+    if al.POINT_BRANCHES and jnp.ndim(depth) == 2:
+        F, new_anchor = _branched(prm, h, n, depth, pw, vw, anchor)
+    else:
+        F, new_anchor = point_forces(prm, h, n, depth, pw, vw, anchor)
+    F, new_anchor, depth = al.barrier((F, new_anchor, depth))
+    Fsum = [al.lead_reduce(jnp.add, x, (1,)) for x in F]
+    Msum = [al.lead_reduce(jnp.add, x, (1,)) for x in al.cross(d, F)]
+    # Body frame: f = Rᵀ (Σ F + m g), n = Rᵀ Σ d × F.
+    mcol, _ = prm.mass_col()
+    Fg = [al.add(Fsum[a], al.mul(mcol, prm.gravity[a])) for a in range(3)]
+    f_lin = [al.dot([Rst[b][a] for b in range(3)], Fg) for a in range(3)]
+    f_ang = [al.dot([Rst[b][a] for b in range(3)], Msum) for a in range(3)]
+    depth_max = jnp.maximum(al.lead_reduce(jnp.maximum, depth, (0, 1)), 0.0)
+    return al.barrier(f_ang + f_lin), new_anchor, depth_max
+
+
+def point_forces(prm: Params, h, n, depth, pw, vw, anchor):
+    """The contact law at points of any shape (module doc).
+
+    ``h`` ground height, ``n`` (3) ground normal, ``depth`` penetration, ``pw`` (3) and ``vw``
+    (3) world position and velocity of the points, ``anchor`` (3) their friction anchors.
+    Returns ``(F, new_anchor)``: the world force on each point (3) and the updated anchors
+    (a stacked (3, ...) array).  A point with ``depth <= 0`` gets a zero force and its anchor
+    reset to the point.
+    """
     touching = depth > 0
     vn = al.dot(vw, n)
     fn = jnp.where(touching, jnp.maximum(al.sub(al.mul(prm.k, depth), al.mul(prm.c, vn)), 0.0), 0.0)
@@ -68,13 +93,40 @@ def contact_wrenches(prm: Params, kin: Kinematics, anchor):
         ft = [al.mul(g, vt[a]) for a in range(3)]
         new_anchor = jnp.stack([jnp.broadcast_to(x, fn.shape) for x in pw])
     F = [al.add(al.mul(fn, n[a]), ft[a]) for a in range(3)]  # (nb, P, *batch) world
-    F, new_anchor, depth = al.barrier((F, new_anchor, depth))
-    Fsum = [al.lead_reduce(jnp.add, x, (1,)) for x in F]
-    Msum = [al.lead_reduce(jnp.add, x, (1,)) for x in al.cross(d, F)]
-    # Body frame: f = Rᵀ (Σ F + m g), n = Rᵀ Σ d × F.
-    mcol, _ = prm.mass_col()
-    Fg = [al.add(Fsum[a], al.mul(mcol, prm.gravity[a])) for a in range(3)]
-    f_lin = [al.dot([Rst[b][a] for b in range(3)], Fg) for a in range(3)]
-    f_ang = [al.dot([Rst[b][a] for b in range(3)], Msum) for a in range(3)]
-    depth_max = jnp.maximum(al.lead_reduce(jnp.maximum, depth, (0, 1)), 0.0)
-    return al.barrier(f_ang + f_lin), new_anchor, depth_max
+    return F, new_anchor
+
+
+def _branched(prm: Params, h, n, depth, pw, vw, anchor):
+    """:func:`point_forces` of one candidate's (nb, P) points, each under a ``lax.cond`` on
+    ``depth > 0``.
+
+    Traced only for the fused kernel (:data:`snakejax.physics.algebra.POINT_BRANCHES`),
+    which lowers the conditional to a branch per lane group: a group in which no lane's
+    point touches skips the contact law.  That is exact: off contact the law gives zero
+    force and resets the anchor to the point, which is what the other branch returns.
+    """
+    nb, P = jnp.shape(depth)
+
+    def at(x, b, p):
+        return x if al.is_const(x) else jnp.broadcast_to(x, (nb, P))[b, p]
+
+    F = [[[None] * P for _ in range(nb)] for _ in range(3)]
+    A = [[[None] * P for _ in range(nb)] for _ in range(3)]
+    for b in range(nb):
+        for p in range(P):
+            pt = [at(x, b, p) for x in pw]
+
+            def on(b=b, p=p, pt=pt):
+                f, a = point_forces(prm, at(h, b, p), [at(x, b, p) for x in n], depth[b, p], pt,
+                                    [at(x, b, p) for x in vw], [anchor[k][b, p] for k in range(3)])
+                return [jnp.asarray(x, depth.dtype) for x in f], [a[k] for k in range(3)]
+
+            def off(pt=pt):
+                return [jnp.zeros((), depth.dtype)] * 3, [jnp.asarray(x, depth.dtype) for x in pt]
+
+            f, a = jax.lax.cond(depth[b, p] > 0, on, off)
+            for k in range(3):
+                F[k][b][p], A[k][b][p] = f[k], a[k]
+    F = [jnp.stack([jnp.stack(row) for row in F[k]]) for k in range(3)]
+    new_anchor = jnp.stack([jnp.stack([jnp.stack(row) for row in A[k]]) for k in range(3)])
+    return F, new_anchor
