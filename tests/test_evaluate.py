@@ -27,7 +27,7 @@ def _candidates():
 @pytest.mark.parametrize("dtype", [jnp.float32, jnp.float64])
 def test_result_independent_of_batch_size_and_position(dtype):
     theta, others = _candidates()
-    kw = dict(config=SHORT, dtype=dtype, chunk_size=4, slope=0.1, friction=0.8)
+    kw = dict(config=SHORT, dtype=dtype, chunk_size=4, slope=0.1, friction=0.8, engine="jax")
     alone = evaluate(theta[None], **kw)
     first = evaluate(np.concatenate([theta[None], others]), **kw)
     last = evaluate(np.concatenate([others, theta[None]]), **kw)

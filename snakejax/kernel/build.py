@@ -39,9 +39,10 @@ def enabled() -> bool:
 
 
 def compiler() -> str | None:
-    """The C++ compiler: ``$CXX``, else ``g++``, else ``c++`` (None if none is found)."""
-    for c in (os.environ.get("CXX"), "g++", "c++"):
-        if c and shutil.which(c):
+    """The C++ compiler: ``$CXX`` if set (None if it is not found), else ``g++`` or ``c++``."""
+    env = os.environ.get("CXX")
+    for c in (env,) if env else ("g++", "c++"):
+        if shutil.which(c):
             return shutil.which(c)
     return None
 

@@ -70,13 +70,19 @@ class Value:
 
 
 @dataclasses.dataclass
-class Recorded:
-    """A scan output stacked over the runtime-length loop: written to a record port, one row
-    per iteration, and only usable as an output of the kernel."""
+class Stacked:
+    """A scan's stacked output (or a stacked input materialised for a scan): ``length`` rows
+    of ``shape`` in a per-thread buffer of lane vectors, row-major.  Only scans read it (as
+    ``xs``, forwards or in reverse) or the kernel outputs it; any other use is refused."""
 
-    index: int
+    buffer: str
+    length: str  # a C expression: "n_steps" for the runtime loop, else a number
     shape: tuple[int, ...]  # one row
     dtype: str
+
+    @property
+    def size(self) -> int:
+        return int(np.prod(self.shape, dtype=np.int64))
 
 
 def _jaxpr(x):
@@ -98,7 +104,6 @@ class Lowering:
         self._n = 0
         self.depth = 1
         self.runtime_loops = 0
-        self.records: list[Recorded] = []
 
     # -- emission ------------------------------------------------------------------------------------------------
     def fresh(self, prefix="v") -> str:
@@ -177,13 +182,15 @@ class Lowering:
             env[v] = a
         for eqn in jaxpr.eqns:
             ins = [self.read(env, v) for v in eqn.invars]
-            if any(isinstance(x, Recorded) for x in ins):
-                raise UnsupportedPrimitive(f"{eqn.primitive.name} of a recorded (stacked) scan output")
+            if eqn.primitive.name != "scan" and any(isinstance(x, Stacked) for x in ins):
+                raise UnsupportedPrimitive(f"{eqn.primitive.name} of a stacked scan output (only scans may read one)")
             outs = self.eqn(eqn, ins)
             for v, o in zip(eqn.outvars, outs, strict=True):
-                if isinstance(o, Recorded):
+                if isinstance(o, Stacked):
                     env[v] = o
                     continue
+                if not isinstance(o, Value):
+                    raise AssertionError(f"lowering {eqn.primitive.name} returned {type(o).__name__}")
                 if tuple(v.aval.shape) != o.names.shape:
                     raise AssertionError(f"lowering {eqn.primitive.name}: shape {o.names.shape} != {v.aval.shape}")
                 env[v] = o
@@ -199,6 +206,8 @@ class Lowering:
                 raise UnsupportedPrimitive(name)
             jaxpr, consts = _jaxpr(p[key])
             return self.lower(jaxpr, consts, ins)
+        if name == "add_any":
+            return [self.p_add_any(ins, p, out_avals)]
         method = getattr(self, "p_" + name, None)
         if method is not None:
             return method(ins, p, out_avals)
@@ -228,6 +237,18 @@ class Lowering:
         return Value(out, dtype)
 
     # -- elementwise rules ---------------------------------------------------------------------------------------
+    def p_add_any(self, ins, p, out):
+        """Cotangent accumulation; a zero term (instantiated by AD) is dropped, element by
+        element (exact up to the sign of a zero gradient)."""
+        shape, dtype = tuple(out[0].shape), str(out[0].dtype)
+        zero = self.const(0, dtype)
+        a, b = (np.broadcast_to(v.names, shape) for v in ins)
+        res = np.empty(shape, object)
+        for idx in np.ndindex(shape):
+            x, y = a[idx], b[idx]
+            res[idx] = y if x == zero else x if y == zero else self.let(dtype, f"{x} + {y}")
+        return Value(res, dtype)
+
     def p_neg(self, ins, p, out):
         return [self.elementwise(ins, out[0], lambda a: f"-{a}")]
 
@@ -393,6 +414,11 @@ class Lowering:
     def p_stack(self, ins, p, out):
         return [Value(np.stack([v.names for v in ins], axis=p["axis"]), out[0].dtype.name)]
 
+    def p_unstack(self, ins, p, out):
+        x = ins[0].names
+        return [Value(np.array(np.take(x, i, axis=p["axis"]), dtype=object), ins[0].dtype)
+                for i in range(x.shape[p["axis"]])]
+
     def p_split(self, ins, p, out):
         edges = np.cumsum(p["sizes"])[:-1]
         return [Value(a, ins[0].dtype) for a in np.split(ins[0].names, edges, axis=p["axis"])]
@@ -407,6 +433,14 @@ class Lowering:
         vals = np.broadcast_to(np.reshape(np.arange(shape[dim]), [-1 if i == dim else 1 for i in range(len(shape))]),
                                shape).astype(p["dtype"])
         return [self.const_value(vals)]
+
+    def p_empty2(self, ins, p, out):  # an uninitialised array (scan transposes start from it): zeros
+        return [self.const_value(np.zeros(out[0].shape, out[0].dtype))]
+
+    p_empty = p_empty2
+
+    def p_pvary(self, ins, p, out):
+        return ins
 
     def p_copy(self, ins, p, out):
         return [ins[0]]
@@ -524,19 +558,42 @@ class Lowering:
             merged.append(Value(res, dtype))
         return merged
 
+    def buffer(self, dtype: str, rows: str, size: int) -> str:
+        """A per-thread buffer of ``rows × size`` lane vectors (allocated once, grown as needed)."""
+        name = self.fresh("tape")
+        self.emit(f"static thread_local std::vector<{VEC[dtype]}> {name}_v;")
+        self.emit(f"if ({name}_v.size() < (size_t)({rows}) * {size}) {name}_v.resize((size_t)({rows}) * {size});")
+        # One pointer per buffer: thread_local storage read once, not per access.
+        self.emit(f"{VEC[dtype]}* __restrict {name} = {name}_v.data();")
+        return name
+
+    def stack(self, v: Value) -> Stacked:
+        """Materialise a static (length, ...) array as a :class:`Stacked` for a scan to read."""
+        length = v.names.shape[0]
+        s = Stacked("", str(length), tuple(v.names.shape[1:]), v.dtype)
+        s.buffer = self.buffer(v.dtype, str(length), s.size)
+        for r in range(length):
+            for e, idx in enumerate(np.ndindex(s.shape)):
+                self.emit(f"{s.buffer}[{r * s.size + e}] = {v.names[(r,) + idx]};")
+        return s
+
     def p_scan(self, ins, p, out):
+        """A ``for`` loop over the carries; ``xs`` and stacked ``ys`` live in per-thread
+        buffers (row ``i`` or, for a reverse scan, ``length − 1 − i``)."""
         jaxpr, consts = _jaxpr(p["jaxpr"])
         nc, ncar, length = p["num_consts"], p["num_carry"], int(p["length"])
-        if p.get("reverse"):
-            raise UnsupportedPrimitive("reverse scan")
+        reverse = bool(p.get("reverse"))
         cvals, init, xs = ins[:nc], ins[nc:nc + ncar], ins[nc + ncar:]
-        if length == RUNTIME_LENGTH:
-            bound = "n_steps"
+        if any(isinstance(v, Stacked) for v in list(cvals) + list(init)):
+            raise UnsupportedPrimitive("a stacked scan output used as a scan's constant or carry")
+        runtime = length == RUNTIME_LENGTH
+        if runtime:
             self.runtime_loops += 1
-        else:
-            bound = str(length)
-        if xs:
-            raise UnsupportedPrimitive("scan over xs (only carried loops are lowered)")
+        bound = "n_steps" if runtime else str(length)
+        xs = [x if isinstance(x, Stacked) else self.stack(x) for x in xs]
+        for x in xs:
+            if x.length != bound:
+                raise UnsupportedPrimitive(f"scan of length {bound} over xs of {x.length} rows")
         carries = []
         for v in init:
             names = np.empty(v.names.shape, object)
@@ -545,25 +602,40 @@ class Lowering:
                 self.emit(f"{VEC[v.dtype]} {names[idx]} = {v.names[idx]};")
             carries.append(Value(names, v.dtype))
         ys_avals = out[ncar:]
-        runtime = length == RUNTIME_LENGTH
-        if ys_avals and not runtime and length != 1:
-            raise UnsupportedPrimitive("scan with stacked outputs over a static length > 1")
         ys_store = []
-        for a in ys_avals if runtime else ():
-            rec = Recorded(len(self.records), tuple(a.shape[1:]), str(a.dtype))
-            self.records.append(rec)
-            ys_store.append(rec)
-        for a in () if runtime else ys_avals:
-            names = np.empty(tuple(a.shape), object)
-            for idx in np.ndindex(names.shape):
-                names[idx] = self.fresh("y")
-                self.emit(f"{VEC[str(a.dtype)]} {names[idx]};")
-            ys_store.append(Value(names, str(a.dtype)))
+        for a in ys_avals:
+            if length == 1:  # stacked over one row: plain values
+                names = np.empty(tuple(a.shape), object)
+                for idx in np.ndindex(names.shape):
+                    names[idx] = self.fresh("y")
+                    self.emit(f"{VEC[str(a.dtype)]} {names[idx]};")
+                ys_store.append(Value(names, str(a.dtype)))
+            else:
+                st = Stacked("", bound, tuple(a.shape[1:]), str(a.dtype))
+                st.buffer = self.buffer(st.dtype, bound, st.size)
+                ys_store.append(st)
         it = self.fresh("it")
         self.emit(f"for (int64_t {it} = 0; {it} < {bound}; ++{it}) {{")
         self.depth += 1
-        body_out = self.lower(jaxpr, consts, list(cvals) + carries)
+        row = f"({bound} - 1 - {it})" if reverse else it
+        xs_vals = []
+        for x in xs:
+            names = np.empty(x.shape, object)
+            for e, idx in enumerate(np.ndindex(x.shape)):
+                names[idx] = self.let(x.dtype, f"{x.buffer}[{row} * {x.size} + {e}]")
+            xs_vals.append(Value(names, x.dtype))
+        body_out = self.lower(jaxpr, consts, list(cvals) + carries + xs_vals)
         new_c, ys = body_out[:ncar], body_out[ncar:]
+        # Stacked outputs first: they may name a carry, which is reassigned below.
+        for store, y in zip(ys_store, ys, strict=True):
+            if isinstance(y, Stacked):
+                raise UnsupportedPrimitive("a scan body returning a stacked value")
+            if isinstance(store, Stacked):
+                for e, idx in enumerate(np.ndindex(y.names.shape)):
+                    self.emit(f"{store.buffer}[{row} * {store.size} + {e}] = {y.names[idx]};")
+                continue
+            for idx in np.ndindex(y.names.shape):
+                self.emit(f"{store.names[(0,) + idx]} = {y.names[idx]};")
         tmps = []
         for c, n in zip(carries, new_c, strict=True):
             t = np.empty(c.names.shape, object)
@@ -573,15 +645,6 @@ class Lowering:
         for c, t in zip(carries, tmps, strict=True):
             for idx in np.ndindex(t.shape):
                 self.emit(f"{c.names[idx]} = {t[idx]};")
-        for store, y in zip(ys_store, ys, strict=True):
-            if isinstance(store, Recorded):
-                size = int(np.prod(store.shape, dtype=np.int64))
-                ptr = f"(({VEC[store.dtype]}*)out[NREG + {store.index}])"
-                for e, idx in enumerate(np.ndindex(y.names.shape)):
-                    self.emit(f"{ptr}[{it} * {size} + {e}] = {y.names[idx]};")
-                continue
-            for idx in np.ndindex(y.names.shape):
-                self.emit(f"{store.names[(0,) + idx]} = {y.names[idx]};")
         self.depth -= 1
         self.emit("}")
         return carries + ys_store
@@ -638,19 +701,19 @@ def lower_function(closed_jaxpr, inputs: list[Port], float_dtype: str, name: str
             names[idx] = low.let(a.dtype, a.names[idx])
         local_args.append(Value(names, a.dtype))
     results = low.lower(jaxpr, consts, local_args)
-    regular = [r for r in results if not isinstance(r, Recorded)]
-    recorded = [r for r in results if isinstance(r, Recorded)]
-    if [r.index for r in recorded] != list(range(len(low.records))) or results[:len(regular)] != regular:
-        raise UnsupportedPrimitive("recorded outputs must be the kernel's last outputs, each once, in order")
     outputs = []
-    for k, r in enumerate(regular):
+    for k, r in enumerate(results):
         vec = VEC[r.dtype]
         low.emit(f"{vec}* out{k} = ({vec}*)out[{k}];")
+        if isinstance(r, Stacked):  # rows of the runtime loop (records), or a static stack
+            rows = r.length if r.length == "n_steps" else int(r.length)
+            low.emit(f"for (int64_t e = 0; e < (int64_t)({rows}) * {r.size}; ++e) out{k}[e] = {r.buffer}[e];")
+            outputs.append(Port(r.shape, r.dtype, rows=True) if rows == "n_steps" else Port((rows,) + r.shape, r.dtype))
+            continue
         for e, idx in enumerate(np.ndindex(r.names.shape)):
             low.emit(f"out{k}[{e}] = {r.names[idx]};")
         outputs.append(Port(tuple(r.names.shape), r.dtype))
-    outputs += [Port(r.shape, r.dtype, rows=True) for r in recorded]
-    body = "\n".join(low.consts + low.lines).replace("NREG + ", f"{len(regular)} + ")
+    body = "\n".join(low.consts + low.lines)
     src = (f"static void {name}(const void* const* in, void* const* out, int64_t n_steps) {{\n"
            f"  (void)n_steps;\n{body}\n}}\n")
     return src, outputs, low.runtime_loops

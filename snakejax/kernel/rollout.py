@@ -126,8 +126,8 @@ def generate(fn, lane_examples, shared_examples, dtype):
     for x in shared_examples:
         ports.append(codegen.Port(tuple(np.shape(x)), str(jnp.asarray(x).dtype), False))
     src, outputs, n_runtime = codegen.lower_function(closed, ports, jnp.dtype(dtype).name)
-    if n_runtime != 1:
-        raise codegen.UnsupportedPrimitive(f"expected one step loop of the runtime length, found {n_runtime}")
+    if n_runtime < 1:
+        raise codegen.UnsupportedPrimitive("no step loop of the runtime length (codegen.RUNTIME_LENGTH) was found")
     out_tree = jax.tree_util.tree_structure(out_shape)
     return src, ports, outputs, out_tree
 

@@ -7,6 +7,7 @@
 #include <cmath>
 #include <cstdint>
 #include <cstring>
+#include <vector>
 
 #ifndef SNAKEJAX_LANES
 #error "SNAKEJAX_LANES must be defined"

@@ -114,11 +114,14 @@ def _branched(prm: Params, h, n, depth, pw, vw, anchor):
     A = [[[None] * P for _ in range(nb)] for _ in range(3)]
     for b in range(nb):
         for p in range(P):
+            # Each point's values are picked out here, so a branch closes over (and reverse
+            # mode sends cotangents to) that point's scalars only.
             pt = [at(x, b, p) for x in pw]
+            hp, np_, vp = at(h, b, p), [at(x, b, p) for x in n], [at(x, b, p) for x in vw]
+            dp, ap = depth[b, p], [anchor[k][b, p] for k in range(3)]
 
-            def on(b=b, p=p, pt=pt):
-                f, a = point_forces(prm, at(h, b, p), [at(x, b, p) for x in n], depth[b, p], pt,
-                                    [at(x, b, p) for x in vw], [anchor[k][b, p] for k in range(3)])
+            def on(pt=pt, hp=hp, np_=np_, vp=vp, dp=dp, ap=ap):
+                f, a = point_forces(prm, hp, np_, dp, pt, vp, ap)
                 return [jnp.asarray(x, depth.dtype) for x in f], [a[k] for k in range(3)]
 
             def off(pt=pt):

@@ -403,6 +403,7 @@ def evaluate_trajectory(
     dtype=None,
     n_steps: int | None = None,
     chunk_size: int | None = None,
+    engine: str = "auto",
 ):
     """Score one controller exactly as :func:`evaluate` does and return its recorded motion.
 
@@ -410,15 +411,15 @@ def evaluate_trajectory(
     else entirely; this runs the chunk :func:`evaluate` would (copies of ``params``) through
     the same step loop, recording a frame every ``frame_dt`` seconds, so the pictures show
     the motion that was scored.  Arguments as :func:`evaluate` (a seeded ``terrain`` uses
-    its one scalar seed).
+    its one scalar seed); with the kernel engine the recording kernel runs the same
+    generated step code as the scoring kernel, so the outcome is bit-identical to
+    :func:`evaluate`'s.
 
     Returns:
         ``(system, outcome, frames)``: the model, the :class:`Outcome` (scalars) and the
         recorded states as one :class:`~snakejax.model.state.State` whose batch axis is
         time, shape (T,) with T frames, starting with the initial state.
     """
-    from ..physics.kinematics import initial_state
-
     terrain = _terrain(terrain, slope)
     spec, config, layout, f, dt, contact, n_steps, chunk_size = _prepare(
         spec, config, layout, dtype, dt, slope, friction, contact, n_steps, chunk_size
@@ -428,6 +429,15 @@ def evaluate_trajectory(
         raise ValueError(f"evaluate_trajectory takes one parameter vector, got shape {theta.shape}")
     k = max(1, int(round(frame_dt / dt)))
     n_steps = -(-int(n_steps) // k) * k
+    kern = _kernel_for(engine, spec, layout, config, f, terrain, contact, record_every=k)
+    if kern is not None:
+        kernel, shared = kern
+        seeds1 = jnp.asarray(_lane_seeds(terrain, 1))
+        outcome, recorded = kernel.ffi([jnp.asarray(theta[None], f), seeds1], shared + [jnp.asarray(dt, f)],
+                                       n_steps // k)
+        outcome, recorded = jax.tree_util.tree_map(lambda x: x[0], (outcome, recorded))
+        system = ground_system(spec, contact, terrain.reseeded(seeds1[0]) if terrain.seeded else terrain, f)
+        return system, outcome, _frames(system, recorded)
     thetas = jnp.asarray(np.repeat(theta[None], chunk_size, axis=0), f)
     seeds = jnp.asarray(_lane_seeds(terrain, 1)[np.zeros(chunk_size, int)])
     dt_a = jnp.asarray(dt, f)
@@ -439,6 +449,13 @@ def evaluate_trajectory(
 
     outcome, recorded = _jit_sharded(lane0, _fast_math(chunk_size, terrain))(thetas, seeds, terrain, contact, dt_a)
     system = ground_system(spec, contact, terrain.reseeded(seeds[0]) if terrain.seeded else terrain, f)
+    return system, outcome, _frames(system, recorded)
+
+
+def _frames(system, recorded):
+    """The initial state followed by the recorded states (n, ...) as one State of batch (n + 1,)."""
+    from ..physics.kinematics import initial_state
+
     s0 = initial_state(system)
-    frames = jax.tree_util.tree_map(lambda a, b: jnp.concatenate([a[..., None], jnp.moveaxis(b, 0, -1)], -1), s0, recorded)
-    return system, outcome, frames
+    return jax.tree_util.tree_map(lambda a, b: jnp.concatenate([a[..., None], jnp.moveaxis(b, 0, -1)], -1), s0,
+                                  recorded)

@@ -1,0 +1,210 @@
+"""The fused CPU kernel: lowering rules against JAX, rollout parity, lane independence,
+blow-ups, recording, the build cache and the fallback to the pure-JAX engine."""
+
+from __future__ import annotations
+
+import os
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from jax import lax
+
+import snakejax as sj
+from snakejax.control.controller import ControllerLayout, lee2009
+from snakejax.kernel import build, codegen
+from snakejax.kernel import rollout as kr
+from snakejax.task import evaluate as ev
+
+needs_kernel = pytest.mark.skipif(not build.enabled() or build.compiler() is None,
+                                  reason="kernel disabled (SNAKEJAX_KERNEL=0) or no C++ compiler")
+LAYOUT = ControllerLayout(n_muscles=3)
+
+
+def _thetas(n, seed=0):
+    return np.asarray(LAYOUT.sample(jax.random.PRNGKey(seed), (n,)), np.float64)
+
+
+def _prims(n_loop):
+    """Every lowering rule the engine needs, on one candidate's (4,) float, (4,) int, () uint."""
+
+    def fn(x, y, i, u):
+        fin = jnp.where(jnp.isfinite(x), x, 0.5)
+        M = jnp.arange(16.0, dtype=x.dtype).reshape(4, 4) / 7
+        loop = lax.scan(lambda c, _: (c * 0.5 + fin, None), jnp.zeros_like(x), None, length=n_loop)[0]
+        h = u ^ (u >> 7)
+        h = (h * jnp.uint32(0x9E3779B1)) ^ (h << 3)
+        three = lax.select_n(jnp.abs(i[0]) % 3, x, y, x * y)
+        return {
+            "arith": jnp.stack([x + y, x - y, x * y, x / y, -x]),
+            "minmax": jnp.stack([jnp.maximum(x, y), jnp.minimum(x, y), jnp.abs(x), jnp.sign(x), jnp.clip(x, -1, 1)]),
+            "rem_floor": jnp.stack([jnp.fmod(fin, y), jnp.floor(fin), jnp.sqrt(jnp.abs(fin)), fin**3, fin**-2]),
+            "transc": jnp.stack([jnp.exp(fin / 10), jnp.log(jnp.abs(fin) + 1), jnp.sin(fin), jnp.cos(fin),
+                                 jnp.tanh(fin), jnp.arctan2(fin, y), jnp.arcsin(jnp.clip(fin / 4, -1, 1)),
+                                 jax.nn.sigmoid(fin), lax.rsqrt(jnp.abs(fin) + 1)]),
+            "cmp": jnp.stack([x < y, x != y, x >= y, jnp.isfinite(x), (x > 0) & (y > 0), ~(x > 0)]),
+            "select": jnp.stack([jnp.where(x > 0, x, y), three]),
+            "convert": jnp.stack([fin.astype(jnp.int32).astype(x.dtype), i.astype(x.dtype), (x > 0).astype(x.dtype)]),
+            "bits": lax.bitcast_convert_type(x, jnp.int32 if x.dtype == jnp.float32 else jnp.int64),
+            "hash": h,
+            "reduce": jnp.stack([jnp.sum(fin), jnp.max(fin), jnp.min(fin), jnp.dot(M, fin)[2]]),
+            "shape": jnp.concatenate([jnp.transpose(jnp.stack([fin, y]))[::-1, 0], jnp.broadcast_to(fin[1], (2,))]),
+            "cond": lax.cond(x[0] > 0, lambda: fin * 2, lambda: y - 1),
+            "loop": loop,
+        }
+
+    return fn
+
+
+def _prim_inputs(C, dtype, seed=0):
+    rng = np.random.default_rng(seed)
+    x = rng.normal(size=(C, 4)) * 3
+    x[3] = [np.nan, np.inf, -np.inf, -0.0]
+    x[:8, 0] = np.abs(x[:8, 0]) + 0.1  # a group where every lane takes one branch
+    x[8:16, 0] = -np.abs(x[8:16, 0]) - 0.1  # and one where every lane takes the other
+    y = rng.normal(size=(C, 4)) + np.sign(rng.normal(size=(C, 4))) * 0.5
+    i = rng.integers(-50, 50, size=(C, 4)).astype(np.int32)
+    u = rng.integers(0, 2**32, size=C, dtype=np.uint64).astype(np.uint32)
+    return [np.asarray(x, dtype), np.asarray(y, dtype), i, u]
+
+
+@needs_kernel
+@pytest.mark.parametrize("dtype", ["float32", "float64"])
+def test_lowering_rules_match_jax(dtype):
+    C, n = 37, 7
+    args = _prim_inputs(C, dtype)
+    kern = kr.make_kernel(_prims(codegen.RUNTIME_LENGTH), [a[0] for a in args], [], dtype)
+    got = kern.numpy(args, [], n)
+    want = jax.vmap(_prims(n))(*[jnp.asarray(a) for a in args])
+    ffi = kern.ffi([jnp.asarray(a) for a in args], [], n)
+    for k in want:
+        g, w = np.asarray(got[k]), np.asarray(want[k])
+        assert g.shape == w.shape and g.dtype == w.dtype, k
+        np.testing.assert_array_equal(np.asarray(ffi[k]), g, err_msg=f"{k}: ffi and direct calls differ")
+        if k == "transc":  # libm / libmvec: a few ulp
+            np.testing.assert_allclose(g, w, rtol=4e-6 if dtype == "float32" else 1e-13, atol=1e-30, err_msg=k)
+        else:  # IEEE operations, comparisons, conversions, selects: bit for bit (NaN where NaN)
+            np.testing.assert_array_equal(g, w, err_msg=k)
+
+
+@needs_kernel
+def test_unsupported_primitive_is_named():
+    def fn(x):
+        return jnp.cumsum(x) + lax.scan(lambda c, _: (c, None), x, None, length=codegen.RUNTIME_LENGTH)[0]
+
+    with pytest.raises(codegen.UnsupportedPrimitive, match="cumsum"):
+        kr.make_kernel(fn, [np.zeros(3, np.float32)], [], "float32")
+
+
+@needs_kernel
+@pytest.mark.parametrize("ground", [{"slope": 0.1}, {"terrain": sj.Bumps(height=0.05, seed=3)}], ids=["slope", "bumps"])
+def test_rollout_matches_jax_engine(ground):
+    """250 steps with contact, stiction (anchor friction), joint limits and a slope or bumps:
+    float64 kernel = float64 JAX engine to 1e-9; float32 kernel as close to float64 as JAX."""
+    th = _thetas(64, seed=1)
+    ref = ev.evaluate(th, n_steps=250, dtype="float64", engine="jax", **ground)
+    k64 = ev.evaluate(th, n_steps=250, dtype="float64", engine="kernel", **ground)
+    assert np.asarray(ref.valid).all()
+    for name in ("distance", "lateral_drift", "max_roll", "heading_error", "pause_bend"):
+        np.testing.assert_allclose(np.asarray(getattr(k64, name)), np.asarray(getattr(ref, name)), rtol=0, atol=1e-9)
+    for name in ("fell", "blew_up", "completed"):
+        np.testing.assert_array_equal(np.asarray(getattr(k64, name)), np.asarray(getattr(ref, name)))
+    k32 = ev.evaluate(th, n_steps=250, dtype="float32", engine="kernel", **ground)
+    j32 = ev.evaluate(th, n_steps=250, dtype="float32", engine="jax", **ground)
+    err_k = np.median(np.abs(np.asarray(k32.distance, np.float64) - np.asarray(ref.distance)))
+    err_j = np.median(np.abs(np.asarray(j32.distance, np.float64) - np.asarray(ref.distance)))
+    assert err_k <= 2 * err_j + 1e-7, (err_k, err_j)
+
+
+@needs_kernel
+def test_lanes_are_independent_of_batch_position_size_and_threads():
+    th = _thetas(45, seed=2)
+    full = ev.evaluate(th, n_steps=300, dtype="float32", engine="kernel")
+    perm = np.random.default_rng(0).permutation(len(th))
+    permuted = ev.evaluate(th[perm], n_steps=300, dtype="float32", engine="kernel")
+    part = ev.evaluate(th[5:18], n_steps=300, dtype="float32", engine="kernel")
+    kern, shared = ev._kernel_for("kernel", sj.WormSpec(), LAYOUT, sj.ObjectiveConfig(), jnp.dtype("float32"),
+                                  sj.Plane(0.0), sj.ContactParams())
+    args = [np.asarray(th, np.float32), np.zeros(len(th), np.uint32)]
+    shared = [np.asarray(x) for x in shared] + [np.float32(sj.DEFAULT_DT)]
+    one = kern.numpy(args, shared, 300, threads=1)
+    three = kern.numpy(args, shared, 300, threads=3)
+    for name in ("score", "distance", "max_roll", "fell"):
+        a = np.asarray(getattr(full, name))
+        np.testing.assert_array_equal(np.asarray(getattr(permuted, name)), a[perm])
+        np.testing.assert_array_equal(np.asarray(getattr(part, name)), a[5:18])
+        np.testing.assert_array_equal(getattr(one, name), a)
+        np.testing.assert_array_equal(getattr(three, name), a)
+
+
+@needs_kernel
+def test_blowups_are_flagged_as_in_the_jax_engine():
+    th = _thetas(16, seed=3)
+    stiff = sj.ContactParams(stiffness=5e5, damping=10.0)
+    kw = dict(n_steps=400, dt=0.01, contact=stiff, dtype="float64", validate=True)
+    k = ev.evaluate(th, engine="kernel", **kw)
+    j = ev.evaluate(th, engine="jax", **kw)
+    assert np.asarray(j.blew_up).all()
+    np.testing.assert_array_equal(np.asarray(k.blew_up), np.asarray(j.blew_up))
+    np.testing.assert_array_equal(np.asarray(k.score), 0.0)
+    assert np.isnan(np.asarray(k.speed)).all()
+    np.testing.assert_allclose(np.asarray(k.time), np.asarray(j.time), rtol=0, atol=1e-12)
+
+
+@needs_kernel
+def test_trajectory_is_the_scored_rollout():
+    out = ev.evaluate(lee2009(), dtype="float32", engine="kernel")
+    system, again, frames = ev.evaluate_trajectory(lee2009(), dtype="float32", engine="kernel", frame_dt=0.1)
+    for name in sj.Outcome.__dataclass_fields__:
+        np.testing.assert_array_equal(np.asarray(getattr(again, name)), np.asarray(getattr(out, name)), err_msg=name)
+    assert frames.pos.shape[-1] == frames.time.shape[-1] > 100
+    np.testing.assert_allclose(np.diff(np.asarray(frames.time)), 0.1, rtol=1e-4)
+
+
+def test_engine_argument_is_checked():
+    with pytest.raises(ValueError, match="engine must be one of"):
+        ev.evaluate(lee2009(), engine="fast")
+
+
+def test_disabled_kernel_falls_back_silently(monkeypatch):
+    monkeypatch.setenv("SNAKEJAX_KERNEL", "0")
+    import warnings
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        auto = ev.evaluate(lee2009(), n_steps=200)
+    jx = ev.evaluate(lee2009(), n_steps=200, engine="jax")
+    assert float(auto.distance) == float(jx.distance)
+    with pytest.raises(build.KernelUnavailable, match="SNAKEJAX_KERNEL=0"):
+        ev.evaluate(lee2009(), n_steps=200, engine="kernel")
+
+
+def test_missing_compiler_warns_once_and_falls_back(monkeypatch, tmp_path):
+    monkeypatch.setenv("CXX", str(tmp_path / "no-such-compiler"))
+    monkeypatch.setenv("SNAKEJAX_CACHE", str(tmp_path / "cache"))
+    monkeypatch.delenv("SNAKEJAX_KERNEL", raising=False)
+    monkeypatch.setattr(build, "_warned", set())
+    ev.kernel_evaluator.cache_clear()
+    config = sj.ObjectiveConfig(n_cycles=1)  # a configuration no other test has built
+    try:
+        with pytest.warns(RuntimeWarning, match="no C\\+\\+ compiler"):
+            auto = ev.evaluate(lee2009(), n_steps=150, config=config)
+        jx = ev.evaluate(lee2009(), n_steps=150, config=config, engine="jax")
+        assert float(auto.distance) == float(jx.distance)
+        with pytest.raises(build.KernelUnavailable, match="no C\\+\\+ compiler"):
+            ev.evaluate(lee2009(), n_steps=150, config=config, engine="kernel")
+    finally:
+        ev.kernel_evaluator.cache_clear()
+
+
+@needs_kernel
+def test_build_cache_reuses_the_library(monkeypatch, tmp_path):
+    monkeypatch.setenv("SNAKEJAX_CACHE", str(tmp_path))
+    src = build.compose("static void kernel_group(const void* const* in, void* const* out, int64_t n_steps) {}\n",
+                        [], [], 8, 32)
+    lib = build.build(src, libs=("-lm",))
+    stamp = os.stat(lib).st_mtime_ns
+    assert build.build(src, libs=("-lm",)) == lib and os.stat(lib).st_mtime_ns == stamp
+    assert build.build(src + "\n// changed\n", libs=("-lm",)) != lib
+    assert sorted(p.suffix for p in tmp_path.iterdir() if p.name.startswith(lib.stem)) == [".cc", ".lock", ".so"]
