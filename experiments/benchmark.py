@@ -138,6 +138,45 @@ def engine_gradient_cost(api, batch, dtype, dt, modes=("reverse_checkpointed",))
     return out
 
 
+def kernel_rollout(batch, dtype, n_steps, dt, threads, mode="forward"):
+    """The fused CPU kernel (:mod:`snakejax.kernel`) on the objective's own rollout (random
+    controllers, default gait): ``mode="forward"`` the rollout kernel, ``"reverse"`` the
+    value-and-gradient kernel (checkpointed, :data:`snakejax.task.gradients.KERNEL_CHECKPOINT`).
+    Called directly (no XLA dispatch); best of 3 after a warm-up call."""
+    from snakejax.kernel import build
+    from snakejax.task import evaluate as ev
+    from snakejax.task import gradients
+
+    layout = sj.ControllerLayout()
+    config = sj.ObjectiveConfig()
+    f = jnp.dtype(dtype)
+    thetas = np.asarray(layout.sample(jax.random.PRNGKey(0), (batch,)), f)
+    avals, leaves = ev._ground_avals(sj.Plane(0.0), sj.ContactParams(), f)
+    t0 = time.perf_counter()
+    if mode == "forward":
+        kern, runs, work = ev.kernel_evaluator(sj.WormSpec(), layout, config, f.name, avals), n_steps, n_steps
+    else:
+        k = gradients.KERNEL_CHECKPOINT
+        kern = ev.kernel_gradient(sj.WormSpec(), layout, config, f.name, avals, "surrogate", k)
+        runs = -(-n_steps // k)
+        work = runs * k
+    build_s = time.perf_counter() - t0
+    args = [thetas, np.zeros(batch, np.uint32)]
+    shared = [np.asarray(x) for x in leaves] + [np.asarray(dt, f)]
+    kern.numpy(args, shared, runs, threads=threads)
+    best = (np.inf, None)
+    for _ in range(3):
+        w0, c0 = time.perf_counter(), time.process_time()
+        kern.numpy(args, shared, runs, threads=threads)
+        w, c = time.perf_counter() - w0, time.process_time() - c0
+        best = min(best, (w, c), key=lambda x: x[0])
+    wall, cpu = best
+    return dict(engine="kernel", impl="kernel", mode=mode, dtype=f.name, batch=batch, threads=threads, n_steps=work,
+                seconds=wall, cpu_seconds=cpu, candidate_steps_per_s=batch * work / wall,
+                candidate_steps_per_cpu_s=batch * work / cpu, compile_s=build_s, lanes=kern.lanes,
+                isa=build.vector_isa())
+
+
 def matmul_peak():
     n = 2048
     a = jnp.ones((n, n), jnp.float32)
@@ -250,6 +289,7 @@ def main(argv=None):
                    help="also run the engine sharded over N host devices (N cores; set before jax starts)")
     p.add_argument("--no-gradient", action="store_true", help="skip the gradient-cost rows (their compile is slow)")
     p.add_argument("--no-mujoco", action="store_true", help="skip the MuJoCo and MJX rows")
+    p.add_argument("--no-kernel", action="store_true", help="skip the fused-kernel rows")
     p.add_argument("--mjx-timeout", type=float, default=300.0,
                    help="seconds allowed for MJX on CPU to compile and run (full mode; default 300)")
     args = p.parse_args(argv)
@@ -285,6 +325,25 @@ def main(argv=None):
             for r in results[-len(modes):]:
                 print(f"snakejax[{r['impl']}] {r['mode']} / forward, batch {gb}: {r['cost_vs_forward']:.2f}x "
                       f"(compile {r['compile_s']:.1f} s)", file=sys.stderr)
+    if not args.no_kernel:
+        from snakejax.kernel import build as kbuild
+
+        if kbuild.enabled() and kbuild.compiler():
+            kb = [4096] if args.quick else sorted({1024, 4096} | set(batches) - {16384})
+            for dtype in dtypes if args.quick else [jnp.float32, jnp.float64]:
+                for b in kb:
+                    for threads in (1, 2):
+                        results.append(kernel_rollout(b, dtype, n_steps * 10, dt, threads))
+                        _line(results[-1], f"kernel forward {jnp.dtype(dtype).name} batch {b} {threads} threads")
+            if not args.no_gradient:
+                for threads in (1, 2):
+                    gb = 1024
+                    results.append(kernel_rollout(gb, jnp.float32, n_steps * 10, dt, threads, mode="reverse"))
+                    fwd_k = [r for r in results if r["engine"] == "kernel" and r["mode"] == "forward"
+                             and r["threads"] == threads and r["dtype"] == "float32"]
+                    ref = min(fwd_k, key=lambda r: abs(r["batch"] - gb))
+                    results[-1]["cost_vs_forward"] = ref["candidate_steps_per_s"] / results[-1]["candidate_steps_per_s"]
+                    _line(results[-1], f"kernel value-and-gradient float32 batch {gb} {threads} threads")
     if not args.no_mujoco:
         for threads in [2] if args.quick else [1, 2]:
             results.append(mujoco_rollout(api, 256 if args.quick else 1024, threads, n_steps * 4, dt))
@@ -322,6 +381,22 @@ def main(argv=None):
             summary[f"fast_math_speedup_batch{b}"] = (
                 pair["engine"]["candidate_steps_per_s"] / pair["engine-plain"]["candidate_steps_per_s"]
             )
+    kfwd = [r for r in results if r["engine"] == "kernel" and r["mode"] == "forward" and r["dtype"] == "float32"]
+    if kfwd:
+        best = max(kfwd, key=lambda r: r["candidate_steps_per_s"])
+        summary.update(kernel_best_candidate_steps_per_s=best["candidate_steps_per_s"],
+                       kernel_best_per_cpu_s=best["candidate_steps_per_cpu_s"], kernel_best_threads=best["threads"])
+        jax_roll = [r for r in results if r["engine"] == "snakejax" and r["mode"] == "rollout_forward"
+                    and r["batch"] == best["batch"]]
+        if jax_roll:
+            summary["kernel_vs_jax_rollout"] = best["candidate_steps_per_s"] / jax_roll[0]["candidate_steps_per_s"]
+        if mj2:
+            summary["kernel_vs_mujoco_2threads"] = best["candidate_steps_per_s"] / mj2[0]["candidate_steps_per_s"]
+            for r in kfwd:
+                r["vs_mujoco_2threads"] = r["candidate_steps_per_s"] / mj2[0]["candidate_steps_per_s"]
+    krev = [r for r in results if r["engine"] == "kernel" and r["mode"] == "reverse"]
+    if krev:
+        summary["kernel_reverse_vs_forward"] = {str(r["threads"]): r["cost_vs_forward"] for r in krev}
     grad = [r for r in results if r["engine"] == "snakejax" and r["mode"] == "reverse_checkpointed"]
     if grad:
         summary["reverse_vs_forward"] = grad[0]["cost_vs_forward"]

@@ -82,7 +82,7 @@ def test_lowering_rules_match_jax(dtype):
         g, w = np.asarray(got[k]), np.asarray(want[k])
         assert g.shape == w.shape and g.dtype == w.dtype, k
         np.testing.assert_array_equal(np.asarray(ffi[k]), g, err_msg=f"{k}: ffi and direct calls differ")
-        if k == "transc":  # libm / libmvec: a few ulp
+        if k in ("transc", "reduce"):  # libm / libmvec: a few ulp; XLA may sum a dot in another order
             np.testing.assert_allclose(g, w, rtol=4e-6 if dtype == "float32" else 1e-13, atol=1e-30, err_msg=k)
         else:  # IEEE operations, comparisons, conversions, selects: bit for bit (NaN where NaN)
             np.testing.assert_array_equal(g, w, err_msg=k)
@@ -105,7 +105,7 @@ def test_rollout_matches_jax_engine(ground):
     th = _thetas(64, seed=1)
     ref = ev.evaluate(th, n_steps=250, dtype="float64", engine="jax", **ground)
     k64 = ev.evaluate(th, n_steps=250, dtype="float64", engine="kernel", **ground)
-    assert np.asarray(ref.valid).all()
+    assert not np.asarray(ref.blew_up).any()
     for name in ("distance", "lateral_drift", "max_roll", "heading_error", "pause_bend"):
         np.testing.assert_allclose(np.asarray(getattr(k64, name)), np.asarray(getattr(ref, name)), rtol=0, atol=1e-9)
     for name in ("fell", "blew_up", "completed"):

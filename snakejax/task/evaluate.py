@@ -186,16 +186,59 @@ def kernel_evaluator(spec: WormSpec, layout: ControllerLayout, config: Objective
     return kr.make_kernel(one, lane, shared, f)
 
 
+@functools.lru_cache(maxsize=16)
+def kernel_gradient(spec: WormSpec, layout: ControllerLayout, config: ObjectiveConfig, dtype: str, ground_avals,
+                    target: str, checkpoint_every: int):
+    """The fused value-and-gradient kernel of ``rollout(...).<target>`` (cached; built on first
+    use).  Generated from ``jax.value_and_grad`` of the checkpointed rollout of one
+    candidate: the forward loop stores each block's start state, the backward loop
+    recomputes a block and sweeps it in reverse.  Its runtime count is the number of blocks.
+    Outputs ``(value, grad (P,))`` per candidate."""
+    from ..kernel import codegen
+    from ..kernel import rollout as kr
+
+    f = jnp.dtype(dtype)
+    ttree, ctree, avals = ground_avals
+    nt = ttree.num_leaves
+    k = int(checkpoint_every)
+
+    def one(theta, seed, *shared):
+        terrain = jax.tree_util.tree_unflatten(ttree, shared[:nt])
+        contact = jax.tree_util.tree_unflatten(ctree, shared[nt:-1])
+        if terrain.seeded:
+            terrain = terrain.reseeded(seed)
+        system = ground_system(spec, contact, terrain, f)
+
+        def value(th):
+            out = rollout(system, th, shared[-1], codegen.RUNTIME_LENGTH * k, layout=layout, config=config,
+                          checkpoint_every=k)
+            return getattr(out, target)
+
+        return jax.value_and_grad(value)(theta)
+
+    lane = [jnp.zeros(layout.n_params, f), jnp.zeros((), jnp.uint32)]
+    shared = [jnp.zeros(shape, d) for shape, d in avals] + [jnp.zeros((), f)]
+    return kr.make_kernel(one, lane, shared, f)
+
+
+def _ground_avals(terrain, contact, f):
+    ttree, ctree, tl, cl = _flat_ground(terrain, contact, f)
+    return (ttree, ctree, tuple((tuple(x.shape), x.dtype.name) for x in tl + cl)), tl + cl
+
+
 def _kernel_for(engine, spec, layout, config, f, terrain, contact, record_every=None):
     """(kernel, shared inputs), or None to use the JAX engine."""
     from ..kernel import build, codegen
 
     if engine not in ENGINES:
         raise ValueError(f"engine must be one of {ENGINES}, got {engine!r}")
-    if engine == "jax" or (engine == "auto" and not build.enabled()):
+    if engine == "jax":
         return None
-    ttree, ctree, tl, cl = _flat_ground(terrain, contact, f)
-    avals = (ttree, ctree, tuple((tuple(x.shape), x.dtype.name) for x in tl + cl))
+    if not build.enabled():
+        if engine == "kernel":
+            raise build.KernelUnavailable("the kernel is disabled (SNAKEJAX_KERNEL=0)")
+        return None
+    avals, leaves = _ground_avals(terrain, contact, f)
     try:
         kern = kernel_evaluator(spec, layout, config, f.name, avals, record_every)
     except (build.KernelUnavailable, codegen.UnsupportedPrimitive) as e:
@@ -203,7 +246,7 @@ def _kernel_for(engine, spec, layout, config, f, terrain, contact, record_every=
             raise
         build.warn_fallback(str(e).splitlines()[0] if str(e) else type(e).__name__)
         return None
-    return kern, tl + cl
+    return kern, leaves
 
 
 def _check_dtype(dtype):

@@ -212,6 +212,81 @@ def rollout_value_and_grad(
     return out, jnp.moveaxis(tangents, 0, -1)
 
 
+# -- the fused kernel -------------------------------------------------------------------------
+
+KERNEL_CHECKPOINT = 32
+"""Block length of the value-and-gradient kernel's checkpointed backward pass (measured:
+8 and 32 cost the same, 2 costs 1.6× more; memory is O(n/k + k) states per lane group)."""
+
+
+def kernel_objective(
+    *,
+    spec=None,
+    layout: ControllerLayout | None = None,
+    config: ObjectiveConfig | None = None,
+    slope: float = 0.0,
+    terrain=None,
+    contact=None,
+    dt: float | None = None,
+    n_steps: int | None = None,
+    dtype="float32",
+    target: str = "surrogate",
+    checkpoint_every: int = KERNEL_CHECKPOINT,
+) -> Callable:
+    """A batched, differentiable objective run by the fused CPU kernel (:mod:`snakejax.kernel`).
+
+    Returns ``f(thetas (B, P)) -> (B,)`` values of ``Outcome.<target>``: the value comes from
+    the rollout kernel, and ``jax.grad`` / ``jax.vjp`` of ``f`` (a ``jax.custom_vjp``) from
+    the value-and-gradient kernel generated from ``jax.value_and_grad`` of the same
+    rollout, so a gradient step costs one kernel call.  Arguments as
+    :func:`snakejax.task.evaluate.evaluate`; the ground, spec and config are fixed when
+    ``f`` is made.  Raises :class:`~snakejax.kernel.build.KernelUnavailable` where the kernel
+    cannot be built.
+    """
+    from ..model.spec import WormSpec
+    from ..model.system import ContactParams
+    from ..physics.simulate import DEFAULT_DT
+    from . import evaluate as ev
+
+    if target not in TARGETS:
+        raise ValueError(f"target must be one of {TARGETS}, got {target!r}")
+    k = int(checkpoint_every)
+    if k < 1:
+        raise ValueError(f"checkpoint_every must be a positive integer, got {checkpoint_every!r}")
+    spec = WormSpec() if spec is None else spec
+    terrain = ev._terrain(terrain, slope)
+    contact = ContactParams() if contact is None else contact
+    spec, config, layout, f, dt, contact, n_steps, _ = ev._prepare(
+        spec, config, layout, dtype, DEFAULT_DT if dt is None else dt, slope, None, contact, n_steps, 64)
+    avals, leaves = ev._ground_avals(terrain, contact, f)
+    value_kernel = ev.kernel_evaluator(spec, layout, config, f.name, avals)
+    grad_kernel = ev.kernel_gradient(spec, layout, config, f.name, avals, target, k)
+    shared = leaves + [jnp.asarray(dt, f)]
+    n_blocks = -(-int(n_steps) // k)
+
+    def lanes(thetas):
+        thetas = jnp.asarray(thetas, f)
+        if thetas.ndim != 2 or thetas.shape[1] != layout.n_params:
+            raise ValueError(f"thetas must have shape (B, {layout.n_params}), got {thetas.shape}")
+        seeds = jnp.asarray(ev._lane_seeds(terrain, thetas.shape[0]))
+        return [thetas, seeds]
+
+    @jax.custom_vjp
+    def objective_fn(thetas):
+        return getattr(value_kernel.ffi(lanes(thetas), shared, int(n_steps)), target)
+
+    def fwd(thetas):
+        value, grad = grad_kernel.ffi(lanes(thetas), shared, n_blocks)
+        return value, grad
+
+    def bwd(grad, ct):
+        return (ct[:, None] * grad,)
+
+    objective_fn.defvjp(fwd, bwd)
+    objective_fn.value_and_grad = lambda thetas: grad_kernel.ffi(lanes(thetas), shared, n_blocks)
+    return objective_fn
+
+
 # -- measurement ------------------------------------------------------------------------------
 
 
