@@ -14,6 +14,9 @@ elementwise per candidate.  Read top-down, one stage a module:
   checkpointing); ``quantities`` (centre of mass, energy, momentum).
 * :mod:`snakejax.control` — the tent-basis muscle controller and its flat layout and
   presets, the march/pause gait, controller files.
+* :mod:`snakejax.kernel` — the fused CPU kernel: the scored rollout (and its
+  value-and-gradient) lowered from its jaxpr to C++ over SIMD lanes, built on first use,
+  called through ``jax.ffi``; ``evaluate`` runs it (pure-JAX fallback).
 * :mod:`snakejax.task` — the original's objective (monitor, outcome, score), batched
   evaluation in fixed chunks, sharding over devices, gradients, chaos diagnostics.
 * :mod:`snakejax.search` — problems, budgets and results, restart / Metropolis annealing

@@ -101,7 +101,7 @@ def test_bad_input_raises_value_error():
         evaluate(theta, config=SHORT, spec=sj.WormSpec(n_muscles=2), layout=ControllerLayout())
     with pytest.raises(ValueError, match="chunk_size"):
         evaluate(theta, config=SHORT, chunk_size=0)
-    with pytest.raises(TypeError, match="engine"):  # one engine: the old switch is gone, not ignored
+    with pytest.raises(ValueError, match="engine must be one of"):  # the old vmap engine is gone, not ignored
         evaluate(theta, config=SHORT, engine="vmap")
     with pytest.raises(ValueError, match="no candidates"):
         evaluate(np.zeros((0, 28)), config=SHORT)

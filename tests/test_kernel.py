@@ -98,7 +98,8 @@ def test_unsupported_primitive_is_named():
 
 
 @needs_kernel
-@pytest.mark.parametrize("ground", [{"slope": 0.1}, {"terrain": sj.Bumps(height=0.05, seed=3)}], ids=["slope", "bumps"])
+@pytest.mark.parametrize("ground", [{"slope": 0.1}, pytest.param({"terrain": sj.Bumps(height=0.05, seed=3)},
+                                                                   marks=pytest.mark.slow)], ids=["slope", "bumps"])
 def test_rollout_matches_jax_engine(ground):
     """250 steps with contact, stiction (anchor friction), joint limits and a slope or bumps:
     float64 kernel = float64 JAX engine to 1e-9; float32 kernel as close to float64 as JAX."""
@@ -208,3 +209,44 @@ def test_build_cache_reuses_the_library(monkeypatch, tmp_path):
     assert build.build(src, libs=("-lm",)) == lib and os.stat(lib).st_mtime_ns == stamp
     assert build.build(src + "\n// changed\n", libs=("-lm",)) != lib
     assert sorted(p.suffix for p in tmp_path.iterdir() if p.name.startswith(lib.stem)) == [".cc", ".lock", ".so"]
+
+
+@needs_kernel
+def test_gradient_kernel_matches_jax_and_finite_differences():
+    """The value-and-gradient kernel (jax.grad through kernel_objective's custom_vjp) equals
+    the JAX engine's checkpointed reverse mode in float64 and agrees with central differences
+    where the rollout is smooth; its value is the rollout kernel's, bit for bit.  A 4-segment
+    worm keeps the build short."""
+    import sys
+
+    from snakejax.task.evaluate import ground_system
+    from snakejax.task.gradients import kernel_objective
+
+    sys.path.insert(0, os.path.join(os.path.dirname(__file__), "..", "experiments"))
+    from engine_ab import short_objective
+
+    cfg, spec = short_objective(), sj.WormSpec(n_segments=4, n_muscles=3)
+    fobj = kernel_objective(spec=spec, config=cfg, dtype="float64", slope=0.05)
+    th = _thetas(8, seed=4)
+    value = np.asarray(fobj(th))
+    grad = np.asarray(jax.grad(lambda x: jnp.sum(fobj(x)))(th))
+    v2, g2 = fobj.value_and_grad(th)
+    np.testing.assert_array_equal(np.asarray(v2), value)
+    np.testing.assert_array_equal(np.asarray(g2), grad)
+    system = ground_system(spec, sj.ContactParams(), 0.05, jnp.float64)
+    out, g_jax = sj.rollout_value_and_grad(system, jnp.asarray(th), sj.DEFAULT_DT, sj.horizon_steps(cfg, sj.DEFAULT_DT),
+                                           config=cfg)
+    assert np.abs(np.asarray(g_jax)).max() > 0
+    np.testing.assert_allclose(value, np.asarray(out.surrogate), rtol=0, atol=1e-10)
+    np.testing.assert_allclose(grad, np.asarray(g_jax), rtol=1e-8, atol=1e-8 * np.abs(np.asarray(g_jax)).max())
+    checked = 0
+    for j in (0, 3, 10):  # weights (the period has kinks, see snakejax.task.gradients)
+        fd = {}
+        for h in (1e-5, 1e-6):
+            e = np.zeros(LAYOUT.n_params)
+            e[j] = h
+            fd[h] = (np.asarray(fobj(th + e)) - np.asarray(fobj(th - e))) / (2 * h)
+        smooth = np.abs(fd[1e-5] - fd[1e-6]) <= 1e-3 * (1 + np.abs(fd[1e-6]))  # no contact event in ±h
+        np.testing.assert_allclose(grad[smooth, j], fd[1e-6][smooth], rtol=1e-3, atol=1e-4)
+        checked += int(smooth.sum())
+    assert checked >= 12
