@@ -250,3 +250,12 @@ def test_gradient_kernel_matches_jax_and_finite_differences():
         np.testing.assert_allclose(grad[smooth, j], fd[1e-6][smooth], rtol=1e-3, atol=1e-4)
         checked += int(smooth.sum())
     assert checked >= 12
+
+
+def test_unusable_cache_falls_back_to_the_temporary_directory(monkeypatch, tmp_path):
+    (tmp_path / "a-file").write_text("not a folder")
+    monkeypatch.setenv("SNAKEJAX_CACHE", str(tmp_path / "a-file" / "cache"))  # mkdir fails, even as root
+    monkeypatch.setattr("tempfile.tempdir", str(tmp_path / "tmp"))
+    (tmp_path / "tmp").mkdir()
+    root = build._writable_cache()
+    assert root.parent == tmp_path / "tmp" and os.access(root, os.W_OK)

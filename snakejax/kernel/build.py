@@ -100,6 +100,21 @@ def cache_dir() -> pathlib.Path:
     return pathlib.Path(root) if root else pathlib.Path.home() / ".cache" / "snakejax" / "kernels"
 
 
+def _writable_cache() -> pathlib.Path:
+    """:func:`cache_dir`, or a per-user folder under the temporary directory if it cannot be
+    created (a read-only home)."""
+    import tempfile
+
+    for root in (cache_dir(), pathlib.Path(tempfile.gettempdir()) / f"snakejax-kernels-{os.getuid()}"):
+        try:
+            root.mkdir(parents=True, exist_ok=True)
+            if os.access(root, os.W_OK):
+                return root
+        except OSError:
+            continue
+    raise KernelUnavailable(f"no writable kernel cache ({cache_dir()} or the temporary directory)")
+
+
 def include_dir() -> str:
     import jax.ffi
 
@@ -188,9 +203,11 @@ def build(source: str, libs: tuple[str, ...] = ()) -> pathlib.Path:
     cxx = compiler()
     if cxx is None:
         raise KernelUnavailable("no C++ compiler found (set CXX, or install g++)")
-    key = library_key(source + " ".join(libs))
-    root = cache_dir()
-    root.mkdir(parents=True, exist_ok=True)
+    try:
+        key = library_key(source + " ".join(libs))
+    except (OSError, subprocess.SubprocessError) as e:
+        raise KernelUnavailable(f"cannot run the compiler {cxx}: {e}") from e
+    root = _writable_cache()
     lib = root / f"snakejax_{key}.so"
     if lib.exists():
         return lib
@@ -202,7 +219,10 @@ def build(source: str, libs: tuple[str, ...] = ()) -> pathlib.Path:
         tmp = root / f"snakejax_{key}.{os.getpid()}.so"
         src.write_text(source)
         cmd = [cxx, *FLAGS, "-I", include_dir(), str(src), "-o", str(tmp), "-Wl,-z,defs", *libs]
-        proc = subprocess.run(cmd, capture_output=True, text=True)
+        try:
+            proc = subprocess.run(cmd, capture_output=True, text=True)
+        except OSError as e:
+            raise KernelUnavailable(f"cannot run the compiler {cxx}: {e}") from e
         if proc.returncode != 0:
             tmp.unlink(missing_ok=True)
             raise KernelUnavailable(f"kernel build failed ({' '.join(cmd)}):\n{proc.stderr[-4000:]}")
