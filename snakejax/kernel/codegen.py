@@ -56,6 +56,8 @@ UNARY_FLOAT_FN = {  # primitive -> runtime helper applying libm per lane (vector
 BINARY_OP = {"add": "+", "sub": "-", "mul": "*", "div": "/"}
 COMPARE = {"eq": "==", "ne": "!=", "lt": "<", "le": "<=", "gt": ">", "ge": ">="}
 BITWISE = {"and": "&", "or": "|", "xor": "^"}
+REDUCE = {"reduce_sum": "{a} + {b}", "reduce_max": "vmax({a}, {b})", "reduce_min": "vmin({a}, {b})",
+          "reduce_prod": "{a} * {b}", "reduce_and": "{a} & {b}", "reduce_or": "{a} | {b}"}
 INLINE = {"jit": "jaxpr", "pjit": "jaxpr", "closed_call": "call_jaxpr", "core_call": "call_jaxpr",
           "custom_jvp_call": "call_jaxpr", "custom_vjp_call": "call_jaxpr", "custom_vjp_call_jaxpr": "fun_jaxpr",
           "checkpoint": "jaxpr", "remat": "jaxpr", "remat2": "jaxpr", "custom_lin": None}
@@ -216,6 +218,8 @@ class Lowering:
         if name in COMPARE:
             w = self.mask_width if ins[0].dtype == "bool" else WIDTH[ins[0].dtype]
             return [self.elementwise(ins, out_avals[0], lambda a, b: self.to_mask(f"{a} {COMPARE[name]} {b}", w))]
+        if name in REDUCE:
+            return self._reduce(ins, p, out_avals, lambda a, b: REDUCE[name].format(a=a, b=b))
         if name in BITWISE:
             return [self.elementwise(ins, out_avals[0], lambda a, b: f"{a} {BITWISE[name]} {b}")]
         if name in UNARY_FLOAT_FN:
@@ -472,24 +476,6 @@ class Lowering:
                 acc = self.let(dtype, combine(acc, flat[(k,) + idx]))
             res[idx] = acc
         return [Value(res, dtype)]
-
-    def p_reduce_sum(self, ins, p, out):
-        return self._reduce(ins, p, out, lambda a, b: f"{a} + {b}")
-
-    def p_reduce_max(self, ins, p, out):
-        return self._reduce(ins, p, out, lambda a, b: f"vmax({a}, {b})")
-
-    def p_reduce_min(self, ins, p, out):
-        return self._reduce(ins, p, out, lambda a, b: f"vmin({a}, {b})")
-
-    def p_reduce_prod(self, ins, p, out):
-        return self._reduce(ins, p, out, lambda a, b: f"{a} * {b}")
-
-    def p_reduce_and(self, ins, p, out):
-        return self._reduce(ins, p, out, lambda a, b: f"{a} & {b}")
-
-    def p_reduce_or(self, ins, p, out):
-        return self._reduce(ins, p, out, lambda a, b: f"{a} | {b}")
 
     def p_dot_general(self, ins, p, out):
         (lc, rc), (lb, rb) = p["dimension_numbers"]

@@ -166,9 +166,20 @@ def kernel_evaluator(spec: WormSpec, layout: ControllerLayout, config: Objective
     :class:`~snakejax.kernel.codegen.UnsupportedPrimitive`.
     """
     from ..kernel import codegen
+
+    n = codegen.RUNTIME_LENGTH * (record_every or 1)
+    return _make_ground_kernel(
+        lambda system, theta, dt: rollout(system, theta, dt, n, layout=layout, config=config,
+                                          record_every=record_every),
+        spec, layout, jnp.dtype(dtype), ground_avals)
+
+
+def _make_ground_kernel(fn, spec, layout, f, ground_avals):
+    """The kernel of ``fn(system, theta, dt)`` for one candidate on the ground ``ground_avals``
+    (:func:`kernel_evaluator`): lane inputs theta (P,) and the field seed, shared inputs the
+    terrain's and contact's leaves and dt."""
     from ..kernel import rollout as kr
 
-    f = jnp.dtype(dtype)
     ttree, ctree, avals = ground_avals
     nt = ttree.num_leaves
 
@@ -177,9 +188,7 @@ def kernel_evaluator(spec: WormSpec, layout: ControllerLayout, config: Objective
         contact = jax.tree_util.tree_unflatten(ctree, shared[nt:-1])
         if terrain.seeded:
             terrain = terrain.reseeded(seed)
-        system = ground_system(spec, contact, terrain, f)
-        n = codegen.RUNTIME_LENGTH * (record_every or 1)
-        return rollout(system, theta, shared[-1], n, layout=layout, config=config, record_every=record_every)
+        return fn(ground_system(spec, contact, terrain, f), theta, shared[-1])
 
     lane = [jnp.zeros(layout.n_params, f), jnp.zeros((), jnp.uint32)]
     shared = [jnp.zeros(shape, d) for shape, d in avals] + [jnp.zeros((), f)]
@@ -195,30 +204,18 @@ def kernel_gradient(spec: WormSpec, layout: ControllerLayout, config: ObjectiveC
     recomputes a block and sweeps it in reverse.  Its runtime count is the number of blocks.
     Outputs ``(value, grad (P,))`` per candidate."""
     from ..kernel import codegen
-    from ..kernel import rollout as kr
 
-    f = jnp.dtype(dtype)
-    ttree, ctree, avals = ground_avals
-    nt = ttree.num_leaves
     k = int(checkpoint_every)
 
-    def one(theta, seed, *shared):
-        terrain = jax.tree_util.tree_unflatten(ttree, shared[:nt])
-        contact = jax.tree_util.tree_unflatten(ctree, shared[nt:-1])
-        if terrain.seeded:
-            terrain = terrain.reseeded(seed)
-        system = ground_system(spec, contact, terrain, f)
-
+    def value_and_grad(system, theta, dt):
         def value(th):
-            out = rollout(system, th, shared[-1], codegen.RUNTIME_LENGTH * k, layout=layout, config=config,
+            out = rollout(system, th, dt, codegen.RUNTIME_LENGTH * k, layout=layout, config=config,
                           checkpoint_every=k)
             return getattr(out, target)
 
         return jax.value_and_grad(value)(theta)
 
-    lane = [jnp.zeros(layout.n_params, f), jnp.zeros((), jnp.uint32)]
-    shared = [jnp.zeros(shape, d) for shape, d in avals] + [jnp.zeros((), f)]
-    return kr.make_kernel(one, lane, shared, f)
+    return _make_ground_kernel(value_and_grad, spec, layout, jnp.dtype(dtype), ground_avals)
 
 
 def _ground_avals(terrain, contact, f):
