@@ -85,6 +85,19 @@ def test_blow_up_is_flagged_never_scored():
     assert rec["blew_up"] is True and rec["score"] is None and rec["speed"] is None and rec["distance"] is None
 
 
+def test_default_dtype_is_float32_even_with_x64_on():
+    """A notebook with ``jax_enable_x64`` on scores what the CLI scores (float32 by default)."""
+    import jax
+
+    assert jax.config.jax_enable_x64  # tests/conftest.py turns it on
+    theta, _ = _candidates()
+    default = evaluate(theta, config=SHORT)
+    f32 = evaluate(theta, config=SHORT, dtype="float32")
+    assert np.asarray(default.score).dtype == np.float32
+    for name in FIELDS:
+        np.testing.assert_array_equal(np.asarray(getattr(default, name)), np.asarray(getattr(f32, name)), err_msg=name)
+
+
 def test_bad_input_raises_value_error():
     theta, _ = _candidates()
     with pytest.raises(ValueError, match="period.*outside"):

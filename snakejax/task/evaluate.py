@@ -247,7 +247,9 @@ def _kernel_for(engine, spec, layout, config, f, terrain, contact, record_every=
 
 
 def _check_dtype(dtype):
-    f = jnp.dtype(jnp.result_type(float) if dtype is None else dtype)
+    # float32 unless asked: the global x64 flag must not change a score (a notebook with x64 on
+    # and the CLI would otherwise disagree on the same controller).
+    f = jnp.dtype(jnp.float32 if dtype is None else dtype)
     if not jnp.issubdtype(f, jnp.floating):
         raise ValueError(f"dtype must be a floating dtype, got {f}")
     if f == jnp.float64 and not jax.config.jax_enable_x64:
@@ -351,7 +353,7 @@ def evaluate(
         config: objective settings (default :class:`ObjectiveConfig`()).
         layout: parameter layout (default: N = 9 nodes for ``spec.n_muscles`` muscles).
         contact: ground-contact constants (default :class:`ContactParams`()).
-        dtype: float dtype of the simulation (default JAX's default float).
+        dtype: float dtype of the simulation (default float32, whatever ``jax_enable_x64`` says).
         n_steps: simulated steps (default :func:`~snakejax.task.objective.horizon_steps`).
         chunk_size: candidates per compiled call (default :func:`default_chunk`); results
             depend neither on B nor on the chunk size.

@@ -149,33 +149,55 @@ def top_view(ax, system: System, states, com=None):
 
 
 def save_gif(system: System, states, path, fps: int = 20, max_frames: int = 200) -> pathlib.Path:
-    """Animate the side view of ``states`` into a GIF at ``path`` (Pillow writer)."""
-    plt = _mpl()
-    from matplotlib.animation import FuncAnimation, PillowWriter
+    """Animate the side view of ``states`` into a GIF at ``path``.
 
+    The axes, ground and labels are drawn once with matplotlib; each frame then only paints
+    the segments' outlines onto a copy of that picture (Pillow), so 200 frames take well
+    under a second.  The title states the playback speed: ``fps`` frames per second of
+    frames ``Δt`` apart play at ``fps · Δt`` × real time.
+    """
+    from PIL import Image, ImageDraw
+
+    plt = _mpl()
+    if fps <= 0 or max_frames < 1:
+        raise ValueError(f"fps and max_frames must be positive, got fps={fps!r}, max_frames={max_frames!r}")
     outl = segment_outlines(system, states)
     t = np.asarray(states.time)
     frames = np.unique(np.linspace(0, len(t) - 1, min(max_frames, len(t))).round().astype(int))
-    fig, ax = plt.subplots(figsize=(8, 3))
+    step = float(np.median(np.diff(t[frames]))) if len(frames) > 1 else 0.0
+    fig, ax = plt.subplots(figsize=(8, 3), dpi=100)
     xlim = (outl[..., 0].min() - 1, outl[..., 0].max() + 1)
     zlo, zhi = outl[..., 1].min() - 0.5, outl[..., 1].max() + 1.0
     _ground(ax, system, xlim)
     ax.set_xlim(*xlim)
     ax.set_ylim(zlo, zhi)
     ax.set_aspect("equal")
-    ax.set_xlabel("x")
-    ax.set_ylabel("z")
-    patches = _draw_worm(ax, outl[0], "C1")
-    label = ax.text(0.01, 0.92, "", transform=ax.transAxes)
-
-    def update(k):
-        for p, poly in zip(patches, outl[k], strict=True):
-            p.set_xy(poly)
-        label.set_text(f"t = {t[k]:.2f} s")
-        return patches + [label]
-
-    anim = FuncAnimation(fig, update, frames=frames, blit=False)
-    path = pathlib.Path(path)
-    anim.save(path, writer=PillowWriter(fps=fps))
+    ax.set_xlabel("x (length units)")
+    ax.set_ylabel("z (length units)")
+    speed = f", playback {fps * step:.2f}× real time" if step > 0 else ""
+    ax.set_title(f"side view{speed}", fontsize=9)
+    fig.tight_layout()
+    fig.canvas.draw()
+    width, height = fig.canvas.get_width_height()
+    background = Image.frombuffer("RGBA", (width, height), bytes(fig.canvas.buffer_rgba())).convert("RGB")
+    to_pixels = ax.transData.transform  # data (x, z) -> display (px from the bottom left)
+    text_at = ax.transAxes.transform((0.01, 0.97))
     plt.close(fig)
+    # A fixed palette: the background's own colours plus the worm's two (no per-frame quantisation).
+    base = background.quantize(colors=254)
+    palette = base.getpalette()[: 3 * 254]
+    palette += [0] * (3 * 254 - len(palette)) + [255, 127, 14, 0, 0, 0]  # 254: C1 orange, 255: black
+    base.putpalette(palette)
+    images = []
+    for k in frames:
+        im = base.copy()
+        draw = ImageDraw.Draw(im)
+        for poly in outl[k]:
+            px = to_pixels(poly)
+            draw.polygon([(float(x), float(height - y)) for x, y in px], fill=254, outline=255)
+        draw.text((float(text_at[0]), float(height - text_at[1])), f"t = {t[k]:.2f} s", fill=255)
+        images.append(im)
+    path = pathlib.Path(path)
+    images[0].save(path, save_all=True, append_images=images[1:], duration=int(round(1000 / fps)), loop=0,
+                   optimize=False)
     return path
