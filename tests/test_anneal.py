@@ -87,3 +87,38 @@ def test_config_validation():
         anneal.AnnealConfig(population=0)
     with pytest.raises(ValueError, match="cooling"):
         anneal.AnnealConfig(cooling=1.5)
+
+
+def test_config_takes_numpy_and_jax_scalars_and_checks_their_range():
+    cfg = anneal.AnnealConfig(population=np.int64(8), cooling=np.float32(0.5), r0=jnp.float32(0.75))
+    assert type(cfg.population) is int and cfg.population == 8
+    np.testing.assert_allclose([float(cfg.cooling), float(cfg.r0)], [0.5, 0.75])
+    for kwargs, words in ((dict(cooling=np.float32(2.0)), "cooling must lie in [0, 1], got 2.0"),
+                          (dict(cooling=jnp.float32(1.5)), "cooling must lie in [0, 1], got 1.5"),
+                          (dict(temperature_cooling=np.float64(-0.1)), "temperature_cooling must lie in [0, 1]"),
+                          (dict(r0=float("nan")), "r0 must lie in [0, 1], got nan"),
+                          (dict(neighbour_scale=np.array([0.1, 20.0])), "neighbour_scale must lie in [0, 10], got 20.0"),
+                          (dict(population=np.int64(0)), "population must be a positive integer, got 0"),
+                          (dict(population=8.0), "population must be a positive integer, got 8.0"),
+                          (dict(population=True), "population must be a positive integer")):
+        with pytest.raises(ValueError) as e:
+            anneal.AnnealConfig(**kwargs)
+        assert words in str(e.value) and "np." not in str(e.value), str(e.value)
+
+
+@pytest.mark.parametrize("cls", [anneal.RestartAnnealing, anneal.MetropolisAnnealing])
+def test_tell_checks_the_scores_against_the_asked_population(cls):
+    strat, cfg = cls(LO, HI), anneal.AnnealConfig(population=8)
+    state = strat.init(jax.random.PRNGKey(0), cfg)
+    pop = strat.ask(jax.random.PRNGKey(1), state, cfg)
+    scores, valid = sphere(pop)
+    key = jax.random.PRNGKey(2)
+    strat.tell(key, state, pop, scores, valid, cfg)  # the asked shapes are fine
+    with pytest.raises(ValueError, match=r"scores must have shape \(8,\).*got \(7,\)"):
+        strat.tell(key, state, pop, scores[:-1], valid, cfg)
+    with pytest.raises(ValueError, match=r"scores must have shape \(8,\)"):
+        jax.jit(lambda s: strat.tell(key, state, pop, s, valid, cfg))(scores[:-1])  # shapes are static: same check
+    with pytest.raises(ValueError, match=r"valid must have shape \(8,\)"):
+        strat.tell(key, state, pop, scores, valid[:-1], cfg)
+    with pytest.raises(ValueError, match=r"population must be the \(8, D\) candidates"):
+        strat.tell(key, state, pop[:-1], scores[:-1], valid[:-1], cfg)

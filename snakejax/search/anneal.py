@@ -20,11 +20,13 @@ count as −inf: a blown-up rollout can never become the best.
 
 from __future__ import annotations
 
+import numbers
 from typing import Callable
 
 import equinox as eqx
 import jax
 import jax.numpy as jnp
+import numpy as np
 from jaxtyping import Array, Bool, Float, Int, PRNGKeyArray
 
 Evaluate = Callable[[Float[Array, "K D"]], tuple[Float[Array, " K"], Bool[Array, " K"]]]
@@ -37,11 +39,14 @@ class AnnealConfig(eqx.Module):
 
     Attributes:
         population: K, candidates evaluated per iteration (original: 105).
-        r0: initial exploration factor r (original: 1.0).
-        cooling: r ← cooling · r each iteration (original: 0.99).
-        neighbour_scale: std of a neighbour step as a fraction of each box side.
-        temperature0: initial Metropolis temperature (score units).
-        temperature_cooling: T ← temperature_cooling · T each iteration.
+        r0: initial exploration factor r, in [0, 1] (original: 1.0).
+        cooling: r ← cooling · r each iteration, in [0, 1] (original: 0.99).
+        neighbour_scale: std of a neighbour step as a fraction of each box side, in [0, 10].
+        temperature0: initial Metropolis temperature (score units), in [0, 1e9].
+        temperature_cooling: T ← temperature_cooling · T each iteration, in [0, 1].
+
+    Python, numpy and JAX numbers are accepted alike; concrete values (arrays too) are checked
+    against these ranges, traced ones (inside ``vmap``/``jit``) cannot be.
     """
 
     population: int = eqx.field(static=True)
@@ -60,8 +65,7 @@ class AnnealConfig(eqx.Module):
         temperature0=0.05,
         temperature_cooling=0.97,
     ):
-        if not isinstance(population, int) or population < 1:
-            raise ValueError(f"AnnealConfig.population must be a positive integer, got {population!r}")
+        population = _population(population)
         for name, v, lo, hi in (
             ("r0", r0, 0.0, 1.0),
             ("cooling", cooling, 0.0, 1.0),
@@ -69,8 +73,7 @@ class AnnealConfig(eqx.Module):
             ("temperature0", temperature0, 0.0, 1e9),
             ("temperature_cooling", temperature_cooling, 0.0, 1.0),
         ):
-            if isinstance(v, (int, float)) and not (lo <= v <= hi):
-                raise ValueError(f"AnnealConfig.{name} must lie in [{lo}, {hi}], got {v!r}")
+            _check_range(name, v, lo, hi)
         f = jnp.result_type(float)
         self.population = population
         self.r0 = jnp.asarray(r0, f)
@@ -78,6 +81,41 @@ class AnnealConfig(eqx.Module):
         self.neighbour_scale = jnp.asarray(neighbour_scale, f)
         self.temperature0 = jnp.asarray(temperature0, f)
         self.temperature_cooling = jnp.asarray(temperature_cooling, f)
+
+
+def _population(v) -> int:
+    """``population`` as a Python int (numpy / JAX integer scalars accepted)."""
+    given = v
+    if hasattr(v, "shape") and hasattr(v, "dtype") and not isinstance(v, jax.core.Tracer) and tuple(v.shape) == ():
+        v = v.item()
+    if isinstance(v, bool) or not isinstance(v, numbers.Integral) or v < 1:
+        shown = given.item() if hasattr(given, "item") and getattr(given, "shape", None) == () else given
+        raise ValueError(f"AnnealConfig.population must be a positive integer, got {shown}")
+    return int(v)
+
+
+def _check_range(name: str, v, lo: float, hi: float) -> None:
+    """``ValueError`` unless every (concrete) value of ``v`` lies in ``[lo, hi]`` (NaN does not)."""
+    if isinstance(v, jax.core.Tracer):
+        return
+    try:
+        a = np.asarray(v, dtype=np.float64)
+    except (TypeError, ValueError):
+        raise ValueError(f"AnnealConfig.{name} must be a number, got {v!r}") from None
+    if not np.all((a >= lo) & (a <= hi)):
+        bad = a if a.ndim == 0 else a[~((a >= lo) & (a <= hi))].ravel()[0]
+        raise ValueError(f"AnnealConfig.{name} must lie in [{lo:g}, {hi:g}], got {float(bad)!r}")
+
+
+def _check_told(population, scores, valid, config: AnnealConfig) -> None:
+    """``tell``'s inputs must be the asked population: (K, D) candidates, K scores, K flags."""
+    K = config.population
+    if population.ndim != 2 or population.shape[0] != K:
+        raise ValueError(f"tell: population must be the ({K}, D) candidates ask returned, got shape {population.shape}")
+    if jnp.shape(scores) != (K,):
+        raise ValueError(f"tell: scores must have shape ({K},), one per asked candidate, got {jnp.shape(scores)}")
+    if jnp.shape(valid) not in ((K,), ()):
+        raise ValueError(f"tell: valid must have shape ({K},), one per asked candidate, got {jnp.shape(valid)}")
 
 
 class AnnealState(eqx.Module):
@@ -140,6 +178,8 @@ class Strategy(eqx.Module):
         raise NotImplementedError
 
     def tell(self, key, state: AnnealState, population, scores, valid, config: AnnealConfig) -> AnnealState:
+        """The state after scoring the asked ``population`` (K, D): ``scores`` (K,) and
+        ``valid`` (K,); other shapes are a ``ValueError``."""
         raise NotImplementedError
 
 
@@ -157,6 +197,7 @@ class RestartAnnealing(Strategy):
         return jnp.where(explore[:, None], fresh, near)
 
     def tell(self, key, state, population, scores, valid, config):
+        _check_told(population, scores, valid, config)
         s = _clean(scores, valid)
         i = jnp.argmax(s)
         better = s[i] > state.best_score
@@ -182,6 +223,7 @@ class MetropolisAnnealing(Strategy):
         return jnp.where(started[:, None], near, state.current)
 
     def tell(self, key, state, population, scores, valid, config):
+        _check_told(population, scores, valid, config)
         s = _clean(scores, valid)
         u = jax.random.uniform(key, s.shape, dtype=s.dtype)
         gain = s - state.current_score
