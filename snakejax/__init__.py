@@ -24,29 +24,123 @@ elementwise per candidate.  Read top-down, one stage a module:
   evaluation ledger.
 * :mod:`snakejax.viz` — side views, GIFs and figures of scored rollouts.
 * :mod:`snakejax.train` — the main job (``snakejax train``); :mod:`snakejax.cli` — the commands.
+
+Imports are lazy (:pep:`562`): ``import snakejax`` loads nothing heavy, and each name below is
+imported from its stage on first use, so the command line's ``--help`` starts without jax.
+``snakejax.train`` is the :mod:`snakejax.train` module, callable as its
+:func:`~snakejax.train.train` (``snakejax.train(TrainConfig(...), "runs/x")``).
 """
 
-from .control import files as controller_files
-from .control.controller import ControllerLayout, TentController, lee2009, tent_basis
-from .control.files import SavedController, load_controller, resolve_controller, save_controller
-from .control.gait import GaitConfig, MarchPause
-from .model.spec import WormSpec
-from .model.state import State, broadcast_state, check_state
-from .model.system import ContactParams, System, make_system
-from .model.terrain import Bumps, HeightField, Plane, Terrain, make_terrain
-from .physics import algebra
-from .physics.kinematics import Kinematics, forward_kinematics, initial_state
-from .physics.quantities import center_of_mass, kinetic_energy, momentum, potential_energy, total_energy
-from .physics.simulate import DEFAULT_DT, Policy, TimeFunction, TorqueArray, Trajectory, simulate, step
-from .search import anneal, optimize, smoothing
-from .search.ledger import Ledger
-from .search.problem import CostModel, Problem, Result
-from .task import chaos, gradients, sharding
-from .task.evaluate import evaluate
-from .task.gradients import rollout_value_and_grad
-from .task.objective import ObjectiveConfig, Outcome, horizon_steps, rollout
+from __future__ import annotations
+
+import importlib
+from typing import TYPE_CHECKING
 
 __version__ = "0.1.0"
+
+_EXPORTS: dict[str, tuple[str, str | None]] = {
+    "controller_files": ("control.files", None),
+    "ControllerLayout": ("control.controller", "ControllerLayout"),
+    "TentController": ("control.controller", "TentController"),
+    "lee2009": ("control.controller", "lee2009"),
+    "tent_basis": ("control.controller", "tent_basis"),
+    "SavedController": ("control.files", "SavedController"),
+    "load_controller": ("control.files", "load_controller"),
+    "resolve_controller": ("control.files", "resolve_controller"),
+    "save_controller": ("control.files", "save_controller"),
+    "GaitConfig": ("control.gait", "GaitConfig"),
+    "MarchPause": ("control.gait", "MarchPause"),
+    "WormSpec": ("model.spec", "WormSpec"),
+    "State": ("model.state", "State"),
+    "broadcast_state": ("model.state", "broadcast_state"),
+    "check_state": ("model.state", "check_state"),
+    "ContactParams": ("model.system", "ContactParams"),
+    "System": ("model.system", "System"),
+    "make_system": ("model.system", "make_system"),
+    "Bumps": ("model.terrain", "Bumps"),
+    "HeightField": ("model.terrain", "HeightField"),
+    "Plane": ("model.terrain", "Plane"),
+    "Terrain": ("model.terrain", "Terrain"),
+    "make_terrain": ("model.terrain", "make_terrain"),
+    "algebra": ("physics.algebra", None),
+    "Kinematics": ("physics.kinematics", "Kinematics"),
+    "forward_kinematics": ("physics.kinematics", "forward_kinematics"),
+    "initial_state": ("physics.kinematics", "initial_state"),
+    "center_of_mass": ("physics.quantities", "center_of_mass"),
+    "kinetic_energy": ("physics.quantities", "kinetic_energy"),
+    "momentum": ("physics.quantities", "momentum"),
+    "potential_energy": ("physics.quantities", "potential_energy"),
+    "total_energy": ("physics.quantities", "total_energy"),
+    "DEFAULT_DT": ("physics.simulate", "DEFAULT_DT"),
+    "Policy": ("physics.simulate", "Policy"),
+    "TimeFunction": ("physics.simulate", "TimeFunction"),
+    "TorqueArray": ("physics.simulate", "TorqueArray"),
+    "Trajectory": ("physics.simulate", "Trajectory"),
+    "simulate": ("physics.simulate", "simulate"),
+    "step": ("physics.simulate", "step"),
+    "anneal": ("search.anneal", None),
+    "optimize": ("search.optimize", None),
+    "smoothing": ("search.smoothing", None),
+    "Ledger": ("search.ledger", "Ledger"),
+    "CostModel": ("search.problem", "CostModel"),
+    "Problem": ("search.problem", "Problem"),
+    "Result": ("search.problem", "Result"),
+    "chaos": ("task.chaos", None),
+    "gradients": ("task.gradients", None),
+    "sharding": ("task.sharding", None),
+    "evaluate": ("task.evaluate", "evaluate"),
+    "rollout_value_and_grad": ("task.gradients", "rollout_value_and_grad"),
+    "ObjectiveConfig": ("task.objective", "ObjectiveConfig"),
+    "Outcome": ("task.objective", "Outcome"),
+    "horizon_steps": ("task.objective", "horizon_steps"),
+    "rollout": ("task.objective", "rollout"),
+    "TrainConfig": ("train", "TrainConfig"),
+    "train": ("train", None),
+}
+
+if TYPE_CHECKING:  # the names, for type checkers and editors
+    from .control import files as controller_files
+    from .control.controller import ControllerLayout, TentController, lee2009, tent_basis
+    from .control.files import SavedController, load_controller, resolve_controller, save_controller
+    from .control.gait import GaitConfig, MarchPause
+    from .model.spec import WormSpec
+    from .model.state import State, broadcast_state, check_state
+    from .model.system import ContactParams, System, make_system
+    from .model.terrain import Bumps, HeightField, Plane, Terrain, make_terrain
+    from .physics import algebra
+    from .physics.kinematics import Kinematics, forward_kinematics, initial_state
+    from .physics.quantities import center_of_mass, kinetic_energy, momentum, potential_energy, total_energy
+    from .physics.simulate import DEFAULT_DT, Policy, TimeFunction, TorqueArray, Trajectory, simulate, step
+    from .search import anneal, optimize, smoothing
+    from .search.ledger import Ledger
+    from .search.problem import CostModel, Problem, Result
+    from .task import chaos, gradients, sharding
+    from .task.evaluate import evaluate
+    from .task.gradients import rollout_value_and_grad
+    from .task.objective import ObjectiveConfig, Outcome, horizon_steps, rollout
+    from .train import TrainConfig
+
+
+_STAGES = ("model", "physics", "control", "kernel", "task", "search", "viz", "cli")
+
+
+def __getattr__(name: str):
+    if name in _STAGES:  # ``snakejax.physics`` etc. without importing them first
+        return importlib.import_module(f"{__name__}.{name}")
+    try:
+        module, attr = _EXPORTS[name]
+    except KeyError:
+        raise AttributeError(f"module 'snakejax' has no attribute {name!r}") from None
+    mod = importlib.import_module(f"{__name__}.{module}")
+    value = mod if attr is None else getattr(mod, attr)
+    if name != "train":  # snakejax.train stays the (callable) submodule the import system binds
+        globals()[name] = value
+    return value
+
+
+def __dir__():
+    return sorted(set(globals()) | set(_EXPORTS) | set(_STAGES))
+
 
 __all__ = [
     "DEFAULT_DT",
@@ -74,6 +168,7 @@ __all__ = [
     "TimeFunction",
     "TorqueArray",
     "Trajectory",
+    "TrainConfig",
     "WormSpec",
     "algebra",
     "anneal",
@@ -104,4 +199,5 @@ __all__ = [
     "step",
     "tent_basis",
     "total_energy",
+    "train",
 ]

@@ -13,29 +13,45 @@ A run folder holds::
     summary.json           final numbers
 
 Resuming (``--resume RUN``) continues from the checkpoint.  Every random draw is keyed by
-(seed, iteration), so a run that was killed and resumed ends with exactly the result of an
-uninterrupted run.  Checkpoints are written atomically (temporary file + rename).
+(seed, iteration) and no schedule depends on the total, so a run that was killed and resumed
+ends with exactly the result of an uninterrupted run, and a run resumed with more iterations
+ends exactly as a run asked for that many from the start.
+
+A run holds an exclusive lock on its folder (``.lock``, an ``flock`` holding the owner's
+pid) from start to end: a second run into the same folder is refused at once
+(:class:`RunFolderBusy`); the lock goes with the process, however it ends.  Every file is
+written to a temporary name of this process (``checkpoint.<pid>.tmp.npz``) and renamed over
+the old one (``os.replace``), so a reader or a kill never sees half a file.
 """
 
 from __future__ import annotations
 
+import contextlib
 import csv
 import dataclasses
 import hashlib
 import inspect
+import io
 import json
 import math
+import numbers
 import os
 import pathlib
 import sys
 import time
+import types
+
+try:
+    import fcntl
+except ImportError:  # not POSIX: run folders are not locked
+    fcntl = None
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
 from .control.controller import DEFAULT_N_NODES, ControllerLayout
-from .control.files import save_controller
+from .control.files import controller_to_dict
 from .control.gait import GaitConfig
 from .model.spec import WormSpec
 from .model.system import ContactParams
@@ -45,6 +61,40 @@ from .task.evaluate import DEFAULT_DT, evaluate
 from .task.objective import ObjectiveConfig, horizon_steps
 
 AGGREGATES = ("mean", "min")
+
+
+def _plain(v) -> str:
+    """A value for a message as a person types it: ``1.5``, not ``np.float64(1.5)``."""
+    if hasattr(v, "item") and getattr(v, "shape", None) == ():
+        with contextlib.suppress(Exception):
+            v = v.item()
+    if isinstance(v, (float, int, bool)) or v is None:
+        return repr(v)
+    if isinstance(v, str):
+        return repr(v)
+    if isinstance(v, (tuple, list)):
+        return "(" + ", ".join(_plain(x) for x in v) + ("," if len(v) == 1 else "") + ")"
+    return str(v)
+
+
+def _scalar(name: str, kind: str, v):
+    """``v`` as the Python ``kind`` (int, float, bool, str) of field ``name``: numpy and JAX
+    scalars (0-d arrays) are accepted, anything else of the wrong type is a ``ValueError``."""
+    given = v
+    if hasattr(v, "shape") and hasattr(v, "dtype"):
+        if tuple(v.shape) != ():
+            raise ValueError(f"{name} must be a scalar, got an array of shape {tuple(v.shape)}")
+        v = v.item()
+    ok = {
+        "int": isinstance(v, numbers.Integral) and not isinstance(v, bool),
+        "float": isinstance(v, numbers.Real) and not isinstance(v, bool),
+        "bool": isinstance(v, bool),
+        "str": isinstance(v, str),
+    }[kind]
+    if not ok:
+        what = {"int": "an integer", "float": "a number", "bool": "True or False", "str": "a string"}[kind]
+        raise ValueError(f"{name} must be {what}, got {_plain(given)} ({type(given).__name__})")
+    return {"int": int, "float": float, "bool": bool, "str": str}[kind](v)
 
 
 def _defaults(cls) -> dict:
@@ -119,24 +169,37 @@ class TrainConfig:
     heading_penalty: float = 0.0
 
     def __post_init__(self):
+        # numpy / JAX scalars become the Python numbers config.json holds
+        for f in dataclasses.fields(self):
+            if f.type in ("int", "float", "bool", "str"):
+                object.__setattr__(self, f.name, _scalar(f.name, f.type, getattr(self, f.name)))
+        extra = self.extra_slopes
+        if isinstance(extra, (str, bytes)) or not hasattr(extra, "__iter__"):
+            raise ValueError(f"extra_slopes must be a sequence of numbers, got {_plain(extra)}")
+        object.__setattr__(self, "extra_slopes", tuple(_scalar("extra_slopes", "float", s) for s in extra))
         if self.strategy not in STRATEGIES:
             raise ValueError(f"strategy must be one of {sorted(STRATEGIES)}, got {self.strategy!r}")
         for name in ("population", "iterations", "n_nodes", "n_cycles", "replicas", "terrains"):
             v = getattr(self, name)
-            if not isinstance(v, int) or v < 1:
-                raise ValueError(f"{name} must be a positive integer, got {v!r}")
-        if not isinstance(self.seed, int) or self.seed < 0:
-            raise ValueError(f"seed must be a non-negative integer, got {self.seed!r}")
+            if v < 1:
+                raise ValueError(f"{name} must be a positive integer, got {v}")
+        if self.seed < 0:
+            raise ValueError(f"seed must be a non-negative integer, got {self.seed}")
         if not (np.isfinite(self.dt) and self.dt > 0):
-            raise ValueError(f"dt must be positive, got {self.dt!r}")
+            raise ValueError(f"dt must be positive, got {self.dt}")
         if not all(np.isfinite(s) for s in self.slopes):
-            raise ValueError(f"slopes must be finite, got {self.slopes!r}")
+            raise ValueError(f"slopes must be finite, got {_plain(self.slopes)}")
         if not (np.isfinite(self.replica_noise) and self.replica_noise >= 0):
-            raise ValueError(f"replica_noise must be finite and >= 0, got {self.replica_noise!r}")
+            raise ValueError(f"replica_noise must be finite and >= 0, got {self.replica_noise}")
         if self.aggregate not in AGGREGATES:
             raise ValueError(f"aggregate must be one of {AGGREGATES}, got {self.aggregate!r}")
         if not (np.isfinite(self.friction) and self.friction >= 0):
-            raise ValueError(f"friction must be >= 0, got {self.friction!r}")
+            raise ValueError(f"friction must be >= 0, got {self.friction}")
+        for slope in self.slopes:
+            if abs(slope) > self.friction:
+                raise ValueError(
+                    f"slope {slope} is beyond the friction cone (friction {self.friction}): where |slope| > "
+                    f"friction the worm cannot stand, it slides down; keep |slope| <= {self.friction}")
         self.objective()  # range checks of the gait timing
         if self.dtype not in ("float32", "float64"):
             raise ValueError(f"dtype must be float32 or float64, got {self.dtype!r}")
@@ -149,7 +212,7 @@ class TrainConfig:
         if self.steer and not spec.yaw_muscles:
             raise ValueError("steer needs yaw joints to steer with (joints 'pitch-yaw')")
         if not math.isfinite(self.heading_deg):
-            raise ValueError(f"heading_deg must be finite, got {self.heading_deg!r}")
+            raise ValueError(f"heading_deg must be finite, got {self.heading_deg}")
 
     def terrain_for(self, slope: float):
         """The terrain of one training slope (seeded bumps start at ``terrain_seed``)."""
@@ -186,9 +249,20 @@ class TrainConfig:
         )
 
     def digest(self) -> str:
+        """The settings' fingerprint a checkpoint carries: every field but ``iterations`` (a
+        run may be extended; no draw or schedule depends on the total)."""
+        return self._digest(exclude=("iterations",))
+
+    def _digest(self, exclude=()) -> str:
         # Fields added after a run folder was written do not change its digest at their defaults.
-        d = {k: v for k, v in dataclasses.asdict(self).items() if not (k in _LATER_FIELDS and v == _LATER_FIELDS[k])}
+        d = {k: v for k, v in dataclasses.asdict(self).items()
+             if k not in exclude and not (k in _LATER_FIELDS and v == _LATER_FIELDS[k])}
         return hashlib.sha256(json.dumps(d, sort_keys=True).encode()).hexdigest()[:16]
+
+    def digests(self) -> tuple[str, ...]:
+        """The fingerprints a checkpoint of this config may carry: :meth:`digest`, and that of
+        checkpoints written before ``iterations`` left it."""
+        return self.digest(), self._digest()
 
     @classmethod
     def from_json(cls, path) -> TrainConfig:
@@ -204,7 +278,14 @@ class TrainConfig:
             raise ValueError(f"{path}: not a snakejax TrainConfig (unknown fields {sorted(set(d) - known)})")
         if isinstance(d.get("extra_slopes"), list):
             d["extra_slopes"] = tuple(d["extra_slopes"])
-        return cls(**d)
+        try:
+            return cls(**d)
+        except ValueError as e:
+            raise ValueError(f"{path}: {e}") from None
+
+    def to_json(self, path) -> None:
+        """Write this config as ``config.json`` (atomically)."""
+        _write_atomic(path, (json.dumps(dataclasses.asdict(self), indent=2) + "\n").encode())
 
 
 _LATER_FIELDS = {f.name: f.default for f in dataclasses.fields(TrainConfig)
@@ -320,12 +401,7 @@ def save_checkpoint(path: pathlib.Path, config: TrainConfig, state: anneal.Annea
         arrays[f"history_{k}"] = np.asarray([row[k] for row in history], dtype=np.float64)
     arrays["version"] = np.asarray(CHECKPOINT_VERSION)
     arrays["digest"] = np.asarray(config.digest())
-    tmp = path.with_suffix(".tmp.npz")
-    with open(tmp, "wb") as fh:
-        np.savez(fh, **arrays)
-        fh.flush()
-        os.fsync(fh.fileno())
-    os.replace(tmp, path)
+    _write_atomic(path, lambda fh: np.savez(fh, **arrays))
 
 
 def load_checkpoint(path: pathlib.Path, config: TrainConfig, template: anneal.AnnealState):
@@ -339,7 +415,7 @@ def load_checkpoint(path: pathlib.Path, config: TrainConfig, template: anneal.An
         raise ValueError(f"{path}: corrupt checkpoint ({type(e).__name__}: {e})") from None
     if int(data.get("version", -1)) != CHECKPOINT_VERSION:
         raise ValueError(f"{path}: unsupported checkpoint version {data.get('version')}")
-    if str(data.get("digest")) != config.digest():
+    if str(data.get("digest")) not in config.digests():
         raise ValueError(f"{path}: checkpoint does not match this run's config.json (different settings)")
     fields = {}
     for k in anneal.AnnealState.__dataclass_fields__:
@@ -364,57 +440,210 @@ def load_checkpoint(path: pathlib.Path, config: TrainConfig, template: anneal.An
 
 
 def write_history(path: pathlib.Path, history: list[dict]):
-    with open(path, "w", newline="") as fh:
-        w = csv.DictWriter(fh, fieldnames=HISTORY_FIELDS)
-        w.writeheader()
-        w.writerows(history)
+    text = io.StringIO(newline="")
+    w = csv.DictWriter(text, fieldnames=HISTORY_FIELDS)
+    w.writeheader()
+    w.writerows(history)
+    _write_atomic(path, text.getvalue().encode())
+
+
+def temporary_name(path) -> pathlib.Path:
+    """This process's temporary file for ``path``: ``<stem>.<pid>.tmp<suffix>`` beside it, so
+    two processes never write the same temporary file."""
+    path = pathlib.Path(path)
+    return path.with_name(f"{path.stem}.{os.getpid()}.tmp{path.suffix}")
+
+
+def _write_atomic(path, content) -> None:
+    """Write ``content`` (bytes, or a function of the open binary file) to ``path`` through
+    :func:`temporary_name` and ``os.replace``: readers see the old file or the new one."""
+    path = pathlib.Path(path)
+    tmp = temporary_name(path)
+    try:
+        with open(tmp, "wb") as fh:
+            if isinstance(content, bytes):
+                fh.write(content)
+            else:
+                content(fh)
+            fh.flush()
+            os.fsync(fh.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        with contextlib.suppress(OSError):
+            tmp.unlink()
+        raise
+
+
+# -- the run folder ----------------------------------------------------------------------
+
+LOCK_NAME = ".lock"
+
+
+class RunFolderBusy(OSError):
+    """Another process holds the run folder's lock (the message names its pid)."""
+
+
+@contextlib.contextmanager
+def lock_run_folder(out):
+    """Hold the exclusive lock of run folder ``out`` (``out/.lock``, which then holds this
+    pid) for the ``with`` block; :class:`RunFolderBusy` at once if another process holds it.
+
+    The lock is an ``flock`` on the open file, so the kernel lets it go when the holder ends,
+    however it ends (a killed run's folder can be resumed at once).  The file stays.
+    """
+    out = pathlib.Path(out)
+    if fcntl is None:
+        yield
+        return
+    fd = os.open(out / LOCK_NAME, os.O_RDWR | os.O_CREAT, 0o644)
+    try:
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            holder = os.pread(fd, 64, 0).decode(errors="replace").strip() or "unknown"
+            raise RunFolderBusy(
+                f"run folder {out} is in use by another snakejax train (pid {holder}); "
+                f"wait for it to end or choose another --out"
+            ) from None
+        os.ftruncate(fd, 0)
+        os.pwrite(fd, f"{os.getpid()}\n".encode(), 0)
+        try:
+            yield
+        finally:
+            os.ftruncate(fd, 0)
+    finally:
+        os.close(fd)  # releases the lock
+
+
+def check_run_folder(out) -> pathlib.Path:
+    """``out`` must be a run folder: an existing folder holding ``config.json``."""
+    out = pathlib.Path(out)
+    if not out.exists():
+        raise FileNotFoundError(f"run folder {out} does not exist")
+    if not out.is_dir():
+        raise NotADirectoryError(f"{out} is not a run folder (it is a file)")
+    if not (out / "config.json").is_file():
+        raise FileNotFoundError(f"{out} is not a run folder (it holds no config.json)")
+    return out
 
 
 # -- the run -----------------------------------------------------------------------------
 
 
+def _clock(seconds: float) -> str:
+    """``42 s``, ``3:07`` or ``1:02:09``."""
+    seconds = max(0.0, float(seconds))
+    if seconds < 60:
+        return f"{seconds:.0f} s"
+    m, sec = divmod(int(round(seconds)), 60)
+    h, m = divmod(m, 60)
+    return f"{h}:{m:02d}:{sec:02d}" if h else f"{m}:{sec:02d}"
+
+
 class _Progress:
+    """What a person watching ``snakejax train`` reads on stderr: the compile, one line an
+    iteration (best, speed, elapsed, ETA), the figures.  The ETA leaves out the first
+    iteration of this process, which includes the compile."""
+
     def __init__(self, total: int, enabled: bool = True):
         self.total, self.enabled = total, enabled
         self.tty = sys.stderr.isatty()
+        self.start = time.perf_counter()
+        self.times: list[float] = []
 
-    def update(self, row: dict, evals_per_s: float):
+    def say(self, text: str):
+        if self.enabled:
+            if self.tty and self.times:
+                print(file=sys.stderr)
+            print(text, file=sys.stderr, flush=True)
+
+    def update(self, row: dict, elapsed: float, population: int):
+        self.times.append(elapsed)
         if not self.enabled:
             return
         i = row["iteration"]
         width = 24
         done = int(width * i / self.total)
         bar = "#" * done + "-" * (width - done)
+        steady = self.times[1:] or self.times
+        eta = (self.total - i) * sum(steady) / len(steady)
         msg = (
             f"[{bar}] iter {i}/{self.total}  best {row['best_speed']:.4f} units/s  "
-            f"{evals_per_s:.1f} evals/s"
+            f"{population / max(elapsed, 1e-9):.1f} evals/s  elapsed {_clock(time.perf_counter() - self.start)}  "
+            f"ETA {_clock(eta)}"
         )
         print(("\r" if self.tty else "") + msg, end="" if self.tty else "\n", file=sys.stderr, flush=True)
 
     def close(self):
-        if self.enabled and self.tty:
+        if self.enabled and self.tty and self.times:
             print(file=sys.stderr)
+        self.times = []
 
 
-def train(config: TrainConfig, out, resume: bool = False, progress: bool = True, figures: bool = True) -> dict:
-    """Run (or resume) training into the folder ``out``; returns the summary dict."""
+ARTIFACTS = ("config.json", "checkpoint.npz", "history.csv", "best_controller.json", "learning_curve.png",
+             "controls.png", "gait.png", "gait.gif", "summary.json")
+FIGURES = ("learning_curve.png", "controls.png", "gait.png", "gait.gif")
+
+
+def train(config: TrainConfig | None, out, resume: bool = False, progress: bool = True, figures: bool = True,
+          iterations: int | None = None) -> dict:
+    """Run (or resume) training into the folder ``out``; returns the summary dict.
+
+    The folder is locked for the whole run (:func:`lock_run_folder`): a second run into it
+    raises :class:`RunFolderBusy` naming the holder's pid.  A new run refuses a folder that
+    already holds one.  With ``resume`` the settings are the folder's ``config.json`` (``config``
+    is not used; it may be None) and ``iterations``, if given, is how many iterations the run
+    ends with: at least those done; more extend it, to exactly what a run asked for that many
+    from the start gives.  The summary's ``artifacts`` lists the files written.
+    """
     out = pathlib.Path(out)
-    ckpt = out / "checkpoint.npz"
     if resume:
-        if not out.is_dir():
-            raise FileNotFoundError(f"run folder {out} does not exist")
-        config = TrainConfig.from_json(out / "config.json")
+        check_run_folder(out)
+    else:
+        if config is None:
+            raise ValueError("a new run needs a TrainConfig")
+        if out.exists() and not out.is_dir():
+            raise NotADirectoryError(f"{out} is a file, not a run folder")
+        out.mkdir(parents=True, exist_ok=True)
+    if iterations is not None:
+        if not resume:
+            raise ValueError("iterations= extends a resumed run; a new run takes config.iterations")
+        iterations = _scalar("iterations", "int", iterations)
+        if iterations < 1:
+            raise ValueError(f"iterations must be a positive integer, got {iterations}")
+    with lock_run_folder(out):
+        return _train(config, out, resume, progress, figures, iterations)
+
+
+def _train(config, out: pathlib.Path, resume: bool, progress: bool, figures: bool, iterations) -> dict:
+    ckpt = out / "checkpoint.npz"
+    written: list[str] = []
+    if resume:
+        saved = TrainConfig.from_json(out / "config.json")
     elif ckpt.exists():
         raise ValueError(f"{out} already holds a run; use --resume {out} or choose another --out")
-    out.mkdir(parents=True, exist_ok=True)
-    if not resume:
-        (out / "config.json").write_text(json.dumps(dataclasses.asdict(config), indent=2) + "\n")
-    trainer = Trainer(config)
+    else:
+        saved = config
+        saved.to_json(out / "config.json")
+        written.append("config.json")
+    trainer = Trainer(saved)
     state = trainer.init_state()
     history: list[dict] = []
     if resume and ckpt.exists():
-        state, history = load_checkpoint(ckpt, config, state)
+        state, history = load_checkpoint(ckpt, saved, state)
+    done = int(state.iteration)
+    target = saved.iterations if iterations is None else iterations
+    if target < done:
+        raise ValueError(f"{out} has done {done} iterations; it cannot end at --iterations {target} (give >= {done})")
+    if target != saved.iterations:
+        config = dataclasses.replace(saved, iterations=target)
+        config.to_json(out / "config.json")
+        written.append("config.json")
+    else:
+        config = saved
     bar = _Progress(config.iterations, progress)
+    if done < config.iterations:
+        bar.say(f"compiling... (iteration {done + 1} of {config.iterations} includes the one-time compile)")
     t_prev = history[-1]["wall_time"] if history else 0.0
     while int(state.iteration) < config.iterations:
         t0 = time.perf_counter()
@@ -425,12 +654,25 @@ def train(config: TrainConfig, out, resume: bool = False, progress: bool = True,
         history.append(row)
         save_checkpoint(ckpt, config, state, history)
         write_history(out / "history.csv", history)
-        bar.update(row, config.population / max(elapsed, 1e-9))
+        bar.update(row, elapsed, config.population)
     bar.close()
     write_history(out / "history.csv", history)
+    written += ["checkpoint.npz"] if done < config.iterations else []
+    written.append("history.csv")
     best = np.asarray(state.best_params, np.float64)
     best = np.clip(best, *trainer.layout.bounds())
-    save_controller(out / "best_controller.json", best, trainer.layout, trainer.spec, name=f"train-seed{config.seed}")
+    controller = controller_to_dict(best, trainer.layout, trainer.spec, name=f"train-seed{config.seed}")
+    _write_atomic(out / "best_controller.json", (json.dumps(controller, indent=2) + "\n").encode())
+    written.append("best_controller.json")
+    if figures:
+        from .viz import figures as fig
+
+        bar.say("writing figures and GIF...")
+        fig.learning_curve(history, out / "learning_curve.png")
+        fig.control_functions(best, trainer.layout, out / "controls.png")
+        fig.gait_artifacts(best, trainer.layout, trainer.spec, trainer.objective, config, out)
+        written += list(FIGURES)
+    written.append("summary.json")
     summary = dict(
         run_dir=str(out),
         best_speed=float(state.best_score),
@@ -440,13 +682,19 @@ def train(config: TrainConfig, out, resume: bool = False, progress: bool = True,
         evaluations=int(state.evaluations),
         sim_steps=int(state.evaluations) * trainer.steps_per_candidate,
         wall_time=t_prev,
+        artifacts=[str(out / name) for name in ARTIFACTS if name in written],
         config=dataclasses.asdict(config),
     )
-    if figures:
-        from .viz import figures as fig
-
-        fig.learning_curve(history, out / "learning_curve.png")
-        fig.control_functions(best, trainer.layout, out / "controls.png")
-        fig.gait_artifacts(best, trainer.layout, trainer.spec, trainer.objective, config, out)
-    (out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
+    _write_atomic(out / "summary.json", (json.dumps(summary, indent=2) + "\n").encode())
     return summary
+
+
+class _CallableModule(types.ModuleType):
+    """``snakejax.train`` is this module and, called, its :func:`train` (``snakejax.train(config,
+    out)``): the package exports ``train``, a name the submodule also binds."""
+
+    def __call__(self, *args, **kwargs):
+        return train(*args, **kwargs)
+
+
+sys.modules[__name__].__class__ = _CallableModule

@@ -31,7 +31,7 @@ def test_evaluate_preset_json_text_and_file(capsys, tmp_path):
     save_controller(path, lee2009(), name="lee2009")
     rc, from_file = _json(capsys, ["evaluate", "--controller", str(path), "--json"])
     assert rc == 0 and {k: from_file[k] for k in KEYS} == {k: res[k] for k in KEYS}
-    assert main(["evaluate", "--controller", "lee2009"]) == 0
+    assert main(["evaluate", "lee2009"]) == 0  # the controller positionally, as in `snakejax animate`
     text = capsys.readouterr().out
     assert "score" in text and "body lengths / s" in text and f"{res['speed']:.6g}" in text
 

@@ -1,12 +1,14 @@
-"""End-to-end ``snakejax train``: artifacts, JSON output, resume after a kill, bad checkpoints."""
+"""End-to-end ``snakejax train``: artifacts, progress, resume after a kill, extending a run,
+the run folder's lock, bad checkpoints, the config's checks.  No test waits on the clock: they
+wait on files, pipes and process exits."""
 
+import dataclasses
+import fcntl
 import json
 import os
 import pathlib
-import signal
 import subprocess
 import sys
-import time
 
 import numpy as np
 import pytest
@@ -27,9 +29,22 @@ def _history(run):
 
 def test_tiny_train_writes_every_artifact(tmp_path, capsys):
     run = tmp_path / "run"
-    assert main(["train", *TINY, "--out", str(run), "--json"]) == 0
-    out = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert main(["train", *TINY, "--out", str(run)]) == 0
+    printed = capsys.readouterr()
+    # Progress a person can follow (stderr), then a summary of what was written (stdout).
+    err = printed.err
+    assert err.index("compiling") < err.index("iter 1/3") < err.index("iter 3/3") < err.index("writing figures and GIF")
+    assert all(word in err for word in ("elapsed", "ETA", "best", "evals/s"))
+    out = json.loads((run / "summary.json").read_text())
     assert out["run_dir"] == str(run)
+    listed = [line.strip() for line in printed.out.splitlines() if line.startswith("  ")]
+    for name in ("config.json", "checkpoint.npz", "history.csv", "best_controller.json", "learning_curve.png",
+                 "controls.png", "gait.png", "gait.gif", "summary.json"):
+        assert str(run / name) in listed, name
+    assert out["artifacts"] == listed[:-1]
+    command = listed[-1]
+    assert command == f"snakejax evaluate {run / 'best_controller.json'} --nudges 16"
+    assert "one draw of a chaotic objective" in printed.out
     assert pathlib.Path(out["best_controller"]).exists()
     for name in ("config.json", "checkpoint.npz", "history.csv", "best_controller.json", "learning_curve.png",
                  "controls.png", "gait.png", "gait.gif", "summary.json"):
@@ -43,34 +58,132 @@ def test_tiny_train_writes_every_artifact(tmp_path, capsys):
     assert out["best_speed"] == pytest.approx(best[-1])
     r = [float(r[5]) for r in hist]
     np.testing.assert_allclose(r, 0.99 ** np.arange(1, 4), rtol=1e-6)
-    # The learned controller is a valid file for `snakejax evaluate`.
-    assert main(["evaluate", "--controller", out["best_controller"], "--json"]) == 0
+    # The learned controller is a valid file for `snakejax evaluate`, with the command printed.
+    assert main([*command.split()[1:], "--json"]) == 0
+    assert json.loads(capsys.readouterr().out)["nudged"]["count"] == 16
     # The same folder cannot be reused without --resume.
     assert main(["train", *TINY, "--out", str(run)]) == 2
 
 
 def test_resume_after_kill_equals_uninterrupted(tmp_path):
-    args = ["--population", "4", "--iterations", "6", "--march-time", "0.4", "--max-pause", "0.2", "--cycles", "1",
-            "--no-figures", "--seed", "7"]
-    cmd = [sys.executable, "-m", "snakejax.cli", "train", *args]
+    """Kill a run mid-way (SIGKILL, no clean-up) and resume it: the result is bit for bit that of
+    a run never interrupted.  The child is asked for far more iterations than it will get to, so
+    the kill lands mid-run however fast or slow the machine; it is killed once its progress line
+    (printed after each checkpoint) says 2 iterations are saved, and no deadline is involved."""
+    args = ["--population", "4", "--march-time", "0.4", "--max-pause", "0.2", "--cycles", "1", "--no-figures",
+            "--seed", "7"]
     full, killed = tmp_path / "full", tmp_path / "killed"
-    subprocess.run([*cmd, "--out", str(full)], check=True, env=ENV, capture_output=True)
-    proc = subprocess.Popen([*cmd, "--out", str(killed)], env=ENV, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-    deadline = time.time() + 300
-    while time.time() < deadline:
-        hist = killed / "history.csv"
-        if hist.exists() and len(hist.read_text().strip().splitlines()) >= 3:  # header + 2 iterations
+    cmd = [sys.executable, "-m", "snakejax.cli", "train", *args, "--iterations", "1000", "--out", str(killed)]
+    proc = subprocess.Popen(cmd, env=ENV, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    seen = []
+    for line in proc.stderr:  # ends when the child does
+        seen.append(line)
+        if " iter 2/1000 " in line:
             break
-        time.sleep(0.05)
-    proc.send_signal(signal.SIGKILL)
+    proc.kill()
     proc.wait()
-    done = len(_history(killed))
-    assert 2 <= done < 6, "the kill must land mid-run"
-    assert main(["train", "--resume", str(killed), "--json"]) == 0
+    proc.stderr.close()
+    assert seen and " iter 2/1000 " in seen[-1], "the child ended before 2 iterations:\n" + "".join(seen)
+    with np.load(killed / "checkpoint.npz") as z:
+        done = int(z["state_iteration"])
+    assert 2 <= done < 1000 and len(_history(killed)) == done
+    # The lock died with the child; the resumed run ends one iteration after the kill.
+    n = str(done + 1)
+    assert main(["train", "--resume", str(killed), "--iterations", n, "--json"]) == 0
+    assert main(["train", *args, "--iterations", n, "--out", str(full), "--json"]) == 0
+    assert len(_history(full)) == done + 1
     assert _history(killed) == _history(full)
     a = json.loads((full / "best_controller.json").read_text())["params"]
     b = json.loads((killed / "best_controller.json").read_text())["params"]
     assert a == b
+
+
+def test_resume_extends_a_finished_run_exactly(tmp_path, capsys, monkeypatch):
+    """A finished 2-iteration run resumed with --iterations 3 ends exactly as a 3-iteration run;
+    other flags typed on --resume must equal the run's; every file goes through a temporary
+    file of this process's own (its pid in the name) renamed into place."""
+    base = ["--population", "4", "--march-time", "0.4", "--max-pause", "0.2", "--cycles", "1", "--no-figures",
+            "--seed", "3"]
+    full, part = tmp_path / "full", tmp_path / "part"
+    renames = []
+    real_replace = os.replace
+
+    def spy(src, dst):
+        renames.append((pathlib.Path(src), pathlib.Path(dst)))
+        return real_replace(src, dst)
+
+    monkeypatch.setattr(os, "replace", spy)
+    assert main(["train", *base, "--iterations", "3", "--out", str(full), "--json"]) == 0
+    assert main(["train", *base, "--iterations", "2", "--out", str(part), "--json"]) == 0
+    assert len(_history(part)) == 2
+    capsys.readouterr()
+    # Typed flags equal to the run's are fine (0.40 is 0.4); --iterations extends the run.
+    assert main(["train", "--resume", str(part), "--iterations", "3", "--population", "4", "--march-time", "0.40",
+                 "--json"]) == 0
+    summary = json.loads(capsys.readouterr().out)
+    assert summary["iterations"] == 3 and json.loads((part / "config.json").read_text())["iterations"] == 3
+    assert _history(part) == _history(full)
+    a = json.loads((full / "best_controller.json").read_text())["params"]
+    b = json.loads((part / "best_controller.json").read_text())["params"]
+    assert a == b
+    assert summary["best_speed"] == json.loads((full / "summary.json").read_text())["best_speed"]
+    # Temporary files: named with this pid, renamed over their final names, none left behind.
+    assert {dst.name for _, dst in renames} >= {"config.json", "checkpoint.npz", "history.csv",
+                                                 "best_controller.json", "summary.json"}
+    for src, dst in renames:
+        assert src.parent == dst.parent and str(os.getpid()) in src.name and src.name != dst.name
+    assert not [p for p in tmp_path.rglob("*") if ".tmp" in p.name]
+    # Conflicting flags are refused, in one line naming the flag, the value typed and the run's.
+    for argv, words in ((["--population", "8"], ["--population 8", "run's 4"]),
+                        (["--seed", "4", "--iterations", "5"], ["--seed 4", "run's 3"]),
+                        (["--march-time", "0.5"], ["--march-time 0.5", "run's 0.4"]),
+                        (["--slope", "0.1"], ["--slope 0.1", "run's 0.0"]),
+                        (["--steer"], ["--steer on", "run's off"]),
+                        (["--iterations", "2"], ["has done 3 iterations", "--iterations 2"])):
+        assert main(["train", "--resume", str(part), *argv]) == 2
+        err = capsys.readouterr().err.strip()
+        assert len(err.splitlines()) == 1 and all(w in err for w in words), err
+    assert _history(part) == _history(full)  # untouched by the refusals
+
+
+def test_a_second_writer_is_refused_while_the_folder_is_locked(tmp_path, capsys):
+    """While another process holds the run folder's lock, ``snakejax train`` into it (new or
+    --resume) stops at once with one line naming the holder's pid; the folder is untouched."""
+    run = tmp_path / "run"
+    run.mkdir()
+    (run / "config.json").write_text("{}")
+    holder = ("import fcntl, os, sys\n"
+              "fd = os.open(sys.argv[1], os.O_RDWR | os.O_CREAT)\n"
+              "fcntl.flock(fd, fcntl.LOCK_EX)\n"
+              "os.write(fd, str(os.getpid()).encode())\n"
+              "print('locked', flush=True)\n"
+              "sys.stdin.read()\n")
+    child = subprocess.Popen([sys.executable, "-c", holder, str(run / ".lock")], stdin=subprocess.PIPE,
+                             stdout=subprocess.PIPE, text=True)
+    try:
+        assert child.stdout.readline().strip() == "locked"  # waits for the child to hold the lock
+        for argv in (["train", *TINY, "--out", str(run)], ["train", "--resume", str(run)]):
+            assert main(argv) == 2
+            err = capsys.readouterr().err.strip()
+            assert len(err.splitlines()) == 1 and f"in use by another snakejax train (pid {child.pid})" in err, err
+    finally:
+        child.stdin.close()
+        child.wait()
+    assert sorted(p.name for p in run.iterdir()) == [".lock", "config.json"]
+    # The same lock, taken in this process: a second holder (another open file) is refused.
+    from snakejax.train import RunFolderBusy, lock_run_folder
+
+    with lock_run_folder(run):
+        assert (run / ".lock").read_text().strip() == str(os.getpid())
+        with pytest.raises(RunFolderBusy, match=f"pid {os.getpid()}"):
+            with lock_run_folder(run):
+                pass
+        fd = os.open(run / ".lock", os.O_RDWR)
+        with pytest.raises(BlockingIOError):
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        os.close(fd)
+    with lock_run_folder(run):  # released on leaving
+        pass
 
 
 def test_corrupt_or_mismatched_checkpoint_is_reported(tmp_path, capsys):
@@ -133,6 +246,45 @@ def test_replicas_average_nudged_copies():
     assert v1.all() and s1.shape == (2,)
     with pytest.raises(ValueError, match="replicas"):
         TrainConfig(replicas=0)
+
+
+def test_config_takes_numpy_and_jax_scalars_and_checks_plausibility():
+    import jax.numpy as jnp
+
+    import snakejax
+    from snakejax.train import TrainConfig
+
+    cfg = TrainConfig(population=np.int64(8), iterations=np.int32(2), seed=np.uint8(1), slope=np.float32(0.25),
+                      extra_slopes=np.array([0.5]), cooling=jnp.float32(0.5), friction=np.float64(0.75),
+                      steer=np.bool_(False))
+    assert cfg == TrainConfig(population=8, iterations=2, seed=1, slope=0.25, extra_slopes=(0.5,), cooling=0.5,
+                              friction=0.75)
+    assert type(cfg.population) is int and type(cfg.slope) is float and type(cfg.steer) is bool
+    json.dumps(dataclasses.asdict(cfg))  # config.json holds plain numbers
+    assert cfg.digest() == TrainConfig(population=8, iterations=2, seed=1, slope=0.25, extra_slopes=(0.5,),
+                                       cooling=0.5, friction=0.75).digest()
+    for kwargs, words in ((dict(population=np.int64(0)), "population must be a positive integer, got 0"),
+                          (dict(population=8.0), "population must be an integer, got 8.0"),
+                          (dict(population=True), "population must be an integer"),
+                          (dict(cooling=np.float32(2.0)), "cooling must lie in [0, 1], got 2.0"),
+                          (dict(slope=np.float64(1.5)), "slope 1.5 is beyond the friction cone (friction 1.0)"),
+                          (dict(slope=-0.5, friction=np.float64(0.25)), "slope -0.5 is beyond the friction cone"),
+                          (dict(extra_slopes=(0.1, 3.0)), "slope 3.0 is beyond the friction cone")):
+        with pytest.raises(ValueError) as e:
+            TrainConfig(**kwargs)
+        assert words in str(e.value) and "np." not in str(e.value), str(e.value)
+    # The package exports the job: snakejax.TrainConfig and snakejax.train(config, out).
+    assert snakejax.TrainConfig is TrainConfig and callable(snakejax.train)
+    assert {"train", "TrainConfig"} <= set(snakejax.__all__)
+
+
+def test_snakejax_train_calls_the_job(monkeypatch):
+    import snakejax
+    import snakejax.train as job
+
+    monkeypatch.setattr(job, "train", lambda *a, **k: ("trained", a, k))
+    assert snakejax.train("cfg", "out", figures=False) == ("trained", ("cfg", "out"), {"figures": False})
+    assert snakejax.train.TrainConfig is job.TrainConfig
 
 
 @pytest.mark.slow

@@ -1,38 +1,52 @@
-"""``snakejax animate CONTROLLER.json``: render the GIF (and side view) of any controller."""
+"""``snakejax animate [--controller] CONTROLLER``: render the GIF (and side view) of any controller."""
 
 from __future__ import annotations
 
 import pathlib
 
-from ..control.files import resolve_controller
-from ..task.evaluate import DEFAULT_DT
-from ..task.objective import ObjectiveConfig
-from ..viz.figures import gait_trajectory
-from ..viz.render import _mpl, gait_figure, save_gif
-from .options import add_terrain_arguments, heading_from_args, terrain_from_args, terrain_label
+from .defaults import DEFAULT_DT, FRICTION
+from .options import (
+    add_controller_argument,
+    add_terrain_arguments,
+    check_out_file,
+    controller_from_args,
+    heading_from_args,
+    plain,
+    terrain_from_args,
+    terrain_label,
+)
 
 
 def add_arguments(p):
-    p.add_argument("controller", help="lee2009 or a controller JSON file")
+    add_controller_argument(p)
     p.add_argument("--out", default=None, help="GIF path (default: next to the controller, or ./<name>.gif)")
     add_terrain_arguments(p, several=False)
-    p.add_argument("--friction", type=float, default=1.0)
-    p.add_argument("--dt", type=float, default=DEFAULT_DT)
-    p.add_argument("--dtype", choices=["float32", "float64"], default="float32")
+    p.add_argument("--friction", type=float, default=FRICTION, help="Coulomb friction coefficient")
+    p.add_argument("--dt", type=float, default=DEFAULT_DT, help="simulation step in s")
+    p.add_argument("--dtype", choices=["float32", "float64"], default="float32", help="precision")
 
 
 def run(args) -> int:
-    saved = resolve_controller(args.controller)
+    name = controller_from_args(args)
+    if args.out is not None:
+        check_out_file(args.out)
     if not args.dt > 0:
-        raise ValueError(f"--dt must be positive, got {args.dt}")
-    src = pathlib.Path(args.controller)
+        raise ValueError(f"--dt must be positive, got {plain(args.dt)}")
+    from ..control.files import resolve_controller
+
+    saved = resolve_controller(name)
+    src = pathlib.Path(name)
     default = src.with_suffix(".gif") if src.suffix == ".json" else pathlib.Path(f"{saved.name or 'controller'}.gif")
-    out = pathlib.Path(args.out) if args.out else default
+    out = pathlib.Path(args.out) if args.out else check_out_file(default, "--out (default)")
     out.parent.mkdir(parents=True, exist_ok=True)
     if args.dtype == "float64":
         import jax
 
         jax.config.update("jax_enable_x64", True)
+    from ..task.objective import ObjectiveConfig
+    from ..viz.figures import gait_trajectory
+    from ..viz.render import _mpl, gait_figure, save_gif
+
     terrain = terrain_from_args(args)
     system, outcome, states, frame_dt = gait_trajectory(
         saved.params, saved.layout, saved.spec, ObjectiveConfig(heading=heading_from_args(args)), terrain,

@@ -7,22 +7,16 @@ is a fixed, hand-written program (not learned), to show the simulator working en
 from __future__ import annotations
 
 import json
-import pathlib
+import math
 
-import jax
-import jax.numpy as jnp
-
-from ..model.state import frames
-from ..model.system import make_system
-from ..model.terrain import Plane
-from ..physics.kinematics import initial_state
-from ..physics.quantities import center_of_mass
-from ..physics.simulate import DEFAULT_DT, simulate
-from ..viz.render import gait_figure, save_gif
+from .defaults import DEFAULT_DT
+from .options import check_out_folder, plain
 
 
 def travelling_wave(system, amplitude: float = 25.0, period: float = 0.7, phase: float = 1.2):
     """Open-loop joint torques ``t (*batch) ↦ (nj, *batch)`` of a backward-travelling muscle wave."""
+    import jax.numpy as jnp
+
     nm = system.muscle_map.shape[1]
     lag = jnp.arange(nm, dtype=system.dtype) * phase
 
@@ -44,11 +38,24 @@ def add_arguments(p):
 
 
 def run(args) -> int:
-    if not args.dt > 0:
-        raise ValueError(f"--dt must be positive, got {args.dt}")
-    if not args.seconds > 0:
-        raise ValueError(f"--seconds must be positive, got {args.seconds}")
-    out = pathlib.Path(args.out)
+    out = check_out_folder(args.out)
+    for flag in ("dt", "seconds", "period"):
+        v = getattr(args, flag)
+        if not (math.isfinite(v) and v > 0):
+            raise ValueError(f"--{flag} must be positive, got {plain(v)}")
+    for flag in ("slope", "amplitude"):
+        if not math.isfinite(getattr(args, flag)):
+            raise ValueError(f"--{flag} must be finite, got {plain(getattr(args, flag))}")
+    import jax
+
+    from ..model.state import frames
+    from ..model.system import make_system
+    from ..model.terrain import Plane
+    from ..physics.kinematics import initial_state
+    from ..physics.quantities import center_of_mass
+    from ..physics.simulate import simulate
+    from ..viz.render import gait_figure, save_gif
+
     out.mkdir(parents=True, exist_ok=True)
     system = make_system(terrain=Plane(args.slope))
     s0 = initial_state(system)

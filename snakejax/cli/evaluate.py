@@ -1,6 +1,6 @@
 """``snakejax evaluate``: score one controller with the original's objective.
 
-    snakejax evaluate --controller lee2009|PATH.json [--slope S] [--friction MU] [--dt DT]
+    snakejax evaluate [--controller] lee2009|PATH.json [--slope S] [--friction MU] [--dt DT]
         [--terrain flat|slope|bumps --bump-height H --bump-width W --terrain-seed S --terrains K]
         [--heading DEG] [--nudges K [--nudge-scale 1e-6] [--nudge-seed 0]] [--json]
 
@@ -30,20 +30,28 @@ import math
 
 import numpy as np
 
-from ..task.evaluate import DEFAULT_DT
-from .options import add_terrain_arguments, heading_from_args, terrain_from_args, terrain_label
+from .defaults import DEFAULT_DT, FRICTION
+from .options import (
+    add_controller_argument,
+    add_terrain_arguments,
+    controller_from_args,
+    heading_from_args,
+    plain,
+    terrain_from_args,
+    terrain_label,
+)
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--controller", required=True, help="preset name (lee2009) or path to a controller JSON file")
+    add_controller_argument(parser)
     add_terrain_arguments(parser)
-    parser.add_argument("--friction", type=float, default=None, help="Coulomb friction coefficient (default 1.0)")
+    parser.add_argument("--friction", type=float, default=None, help=f"Coulomb friction coefficient (default {FRICTION:g})")
     parser.add_argument("--dt", type=float, default=DEFAULT_DT, help=f"simulation step in s (default {DEFAULT_DT:g})")
     parser.add_argument("--nudges", type=int, default=0,
                         help="also score K nudged copies and report their spread (chaos; default 0)")
     parser.add_argument("--nudge-scale", type=float, default=1e-6,
                         help="nudge std as a fraction of each bound's range (default 1e-6)")
-    parser.add_argument("--nudge-seed", type=int, default=0)
+    parser.add_argument("--nudge-seed", type=int, default=0, help="seed of the nudges")
     parser.add_argument("--json", action="store_true", help="print one JSON object instead of text")
 
 
@@ -53,18 +61,18 @@ def run(args: argparse.Namespace) -> int:
     from ..task.evaluate import as_records, evaluate
     from ..task.objective import ObjectiveConfig, horizon_steps
 
-    saved = resolve_controller(args.controller)
+    saved = resolve_controller(controller_from_args(args))
     if not math.isfinite(args.dt):
-        raise ValueError(f"--dt must be finite, got {args.dt!r}")
+        raise ValueError(f"--dt must be finite, got {plain(args.dt)}")
     terrain = terrain_from_args(args)
     if args.dt <= 0:
-        raise ValueError(f"--dt must be positive, got {args.dt!r}")
+        raise ValueError(f"--dt must be positive, got {plain(args.dt)}")
     if args.friction is not None and not (math.isfinite(args.friction) and args.friction >= 0):
-        raise ValueError(f"--friction must be finite and >= 0, got {args.friction!r}")
+        raise ValueError(f"--friction must be finite and >= 0, got {plain(args.friction)}")
     if args.nudges < 0:
-        raise ValueError(f"--nudges must be >= 0, got {args.nudges!r}")
+        raise ValueError(f"--nudges must be >= 0, got {args.nudges}")
     if not (math.isfinite(args.nudge_scale) and args.nudge_scale > 0):
-        raise ValueError(f"--nudge-scale must be positive and finite, got {args.nudge_scale!r}")
+        raise ValueError(f"--nudge-scale must be positive and finite, got {plain(args.nudge_scale)}")
     friction = float(ContactParams().friction) if args.friction is None else args.friction
     config = ObjectiveConfig(heading=heading_from_args(args))
     K = args.terrains

@@ -1,98 +1,254 @@
-"""``snakejax train``: the command-line face of :mod:`snakejax.train` (flags → :class:`TrainConfig`)."""
+"""``snakejax train``: the command-line face of :mod:`snakejax.train` (flags → :class:`TrainConfig`).
+
+Every training flag defaults to None, so the command knows which were typed: a new run fills
+the rest from :data:`snakejax.cli.defaults.TRAIN` (the help shows them), and ``--resume RUN``
+refuses a typed flag that differs from the run's ``config.json`` — except ``--iterations N``,
+which sets how many iterations the resumed run ends with (more extends it).
+"""
 
 from __future__ import annotations
 
 import json
+import math
 import pathlib
 
-import jax
+from .defaults import AGGREGATES, FRICTION, STRATEGIES, TRAIN
+from .options import (
+    add_terrain_arguments,
+    check_out_folder,
+    fill_terrain_defaults,
+    plain,
+    terrain_from_args,
+    terrain_kind,
+)
 
-from ..train import AGGREGATES, STRATEGIES, TrainConfig, train
-from .options import add_terrain_arguments, terrain_from_args, terrain_kind
+# flag dest -> TrainConfig field, for the flags that map one to one
+FIELDS = {
+    "population": "population", "iterations": "iterations", "seed": "seed", "joints": "joints", "steer": "steer",
+    "heading_penalty": "heading_penalty", "aggregate": "aggregate", "friction": "friction", "dt": "dt",
+    "strategy": "strategy", "neighbour_scale": "neighbour_scale", "cooling": "cooling", "replicas": "replicas",
+    "replica_noise": "replica_noise", "march_time": "march_time", "max_pause": "max_pause", "cycles": "n_cycles",
+    "dtype": "dtype", "bump_height": "bump_height", "bump_width": "bump_width", "bump_density": "bump_density",
+    "terrains": "terrains", "terrain_seed": "terrain_seed", "heading": "heading_deg",
+}
+ARTIFACTS_NOTE = (
+    "the best nominal score is one draw of a chaotic objective (the search keeps its luckiest draw); "
+    "the nudged copies' mean is the speed to expect"
+)
 
 
 def add_arguments(p):
-    d = TrainConfig()
-    p.add_argument("--population", type=int, default=d.population, help=f"candidates per iteration (default {d.population})")
-    p.add_argument("--iterations", type=int, default=d.iterations, help=f"iterations (default {d.iterations})")
-    p.add_argument("--seed", type=int, default=d.seed)
+    d = TRAIN
+    p.add_argument("--population", type=int, default=None, help=f"candidates per iteration (default {d['population']})")
+    p.add_argument("--iterations", type=int, default=None,
+                   help=f"iterations (default {d['iterations']}); with --resume, the iterations the run ends with")
+    p.add_argument("--seed", type=int, default=None, help=f"random seed of the search (default {d['seed']})")
     p.add_argument("--out", default=None, help="run folder (default runs/train-seed<S>)")
-    add_terrain_arguments(p, slope=d.slope)
-    p.add_argument("--joints", choices=("pitch", "pitch-yaw"), default=d.joints,
-                   help="hinge pattern: the original's pitch-only worm, or alternating pitch/yaw (2 yaw muscles)")
-    p.add_argument("--steer", action="store_true",
-                   help="closed-loop steering: heading feedback on the yaw muscles, gains learned (needs pitch-yaw)")
-    p.add_argument("--heading-penalty", type=float, default=d.heading_penalty,
+    add_terrain_arguments(p, slope=d["slope"], unset=True)
+    p.add_argument("--joints", choices=("pitch", "pitch-yaw"), default=None,
+                   help="hinge pattern: the original's pitch-only worm, or alternating pitch/yaw (2 yaw muscles) "
+                        f"(default {d['joints']})")
+    p.add_argument("--steer", action="store_true", default=None,
+                   help="closed-loop steering: heading feedback on the yaw muscles, gains learned (needs pitch-yaw; "
+                        "default off)")
+    p.add_argument("--heading-penalty", type=float, default=None,
                    help="score minus this × |final heading error| (length/s per rad; default 0, the original's)")
     p.add_argument("--slopes", type=str, default=None,
-                   help="comma-separated slope ratios to train on at once (overrides --slope), e.g. 0,0.1,0.2")
-    p.add_argument("--aggregate", choices=AGGREGATES, default=d.aggregate,
-                   help="combine the slopes' scores by their mean or their minimum (worst case)")
-    p.add_argument("--friction", type=float, default=d.friction)
-    p.add_argument("--dt", type=float, default=d.dt)
-    p.add_argument("--strategy", choices=sorted(STRATEGIES), default=d.strategy)
-    p.add_argument("--neighbour-scale", type=float, default=d.neighbour_scale)
-    p.add_argument("--cooling", type=float, default=d.cooling)
-    p.add_argument("--replicas", type=int, default=d.replicas,
-                   help="score each candidate as the mean of R nudged copies (robust to chaos; R× cost)")
-    p.add_argument("--replica-noise", type=float, default=d.replica_noise,
-                   help="std of the replicas' parameter nudges, as a fraction of each bound's range")
-    p.add_argument("--march-time", type=float, default=d.march_time, help="march duration per cycle (s)")
-    p.add_argument("--max-pause", type=float, default=d.max_pause, help="longest pause per cycle (s)")
-    p.add_argument("--cycles", type=int, default=d.n_cycles, help="march/pause cycles averaged (original: 3)")
-    p.add_argument("--dtype", choices=["float32", "float64"], default=d.dtype)
-    p.add_argument("--resume", metavar="RUN", default=None, help="continue an interrupted run folder")
+                   help="comma-separated slope ratios to train on at once (overrides --slope), e.g. 0,0.1,0.2 "
+                        "(default: --slope alone)")
+    p.add_argument("--aggregate", choices=AGGREGATES, default=None,
+                   help=f"combine the slopes' scores by their mean or their minimum (worst case) "
+                        f"(default {d['aggregate']})")
+    p.add_argument("--friction", type=float, default=None, help=f"Coulomb friction coefficient (default {FRICTION:g})")
+    p.add_argument("--dt", type=float, default=None, help=f"simulation step in s (default {d['dt']:g})")
+    p.add_argument("--strategy", choices=STRATEGIES, default=None,
+                   help=f"annealing strategy (default {d['strategy']})")
+    p.add_argument("--neighbour-scale", type=float, default=None,
+                   help=f"neighbour step std as a fraction of each bound's range (default {d['neighbour_scale']:g})")
+    p.add_argument("--cooling", type=float, default=None,
+                   help=f"exploration factor r times this each iteration (default {d['cooling']:g})")
+    p.add_argument("--replicas", type=int, default=None,
+                   help="score each candidate as the mean of R nudged copies (robust to chaos; R× cost) "
+                        f"(default {d['replicas']})")
+    p.add_argument("--replica-noise", type=float, default=None,
+                   help=f"std of the replicas' parameter nudges, as a fraction of each bound's range "
+                        f"(default {d['replica_noise']:g})")
+    p.add_argument("--march-time", type=float, default=None,
+                   help=f"march duration per cycle (s) (default {d['march_time']:g})")
+    p.add_argument("--max-pause", type=float, default=None,
+                   help=f"longest pause per cycle (s) (default {d['max_pause']:g})")
+    p.add_argument("--cycles", type=int, default=None,
+                   help=f"march/pause cycles averaged (default {d['n_cycles']}, the original's)")
+    p.add_argument("--dtype", choices=["float32", "float64"], default=None, help=f"precision (default {d['dtype']})")
+    p.add_argument("--resume", metavar="RUN", default=None,
+                   help="continue a run folder with its own settings (default: start a new run)")
     p.add_argument("--no-figures", action="store_true", help="skip figures and the GIF")
-    p.add_argument("--json", action="store_true", help="print a final JSON object")
+    p.add_argument("--json", action="store_true", help="print a final JSON object instead of progress and a summary")
 
 
 def run(args) -> int:
-    if args.dtype == "float64" or (args.resume and _resume_dtype(args.resume) == "float64"):
-        jax.config.update("jax_enable_x64", True)
     if args.resume:
-        out = pathlib.Path(args.resume)
-        config = None
+        out, config = _resume_config(args)
     else:
-        slopes = [args.slope] if args.slopes is None else _parse_floats(args.slopes, "--slopes")
-        terrain_from_args(args)  # option errors name the flag
-        kind = terrain_kind(args)
-        config = TrainConfig(
-            terrain="flat" if kind == "slope" else kind,
-            bump_height=args.bump_height,
-            bump_width=args.bump_width,
-            bump_density=args.bump_density,
-            terrains=args.terrains,
-            terrain_seed=args.terrain_seed,
-            joints=args.joints,
-            steer=args.steer,
-            heading_deg=args.heading,
-            heading_penalty=args.heading_penalty,
-            strategy=args.strategy,
-            population=args.population,
-            iterations=args.iterations,
-            seed=args.seed,
-            slope=slopes[0],
-            extra_slopes=tuple(slopes[1:]),
-            aggregate=args.aggregate,
-            replicas=args.replicas,
-            replica_noise=args.replica_noise,
-            friction=args.friction,
-            dt=args.dt,
-            neighbour_scale=args.neighbour_scale,
-            cooling=args.cooling,
-            march_time=args.march_time,
-            max_pause=args.max_pause,
-            n_cycles=args.cycles,
-            dtype=args.dtype,
-        )
-        out = pathlib.Path(args.out or f"runs/train-seed{args.seed}")
-    summary = train(config or TrainConfig(), out, resume=bool(args.resume), progress=not args.json, figures=not args.no_figures)
+        out = check_out_folder(args.out or f"runs/train-seed{args.seed or TRAIN['seed']}")
+        _enable_x64(args.dtype or TRAIN["dtype"])
+        config = _new_config(args)
+    from ..train import train
+
+    try:
+        summary = train(config, out, resume=bool(args.resume), progress=not args.json, figures=not args.no_figures,
+                        iterations=args.iterations if args.resume else None)
+    except KeyboardInterrupt:
+        raise KeyboardInterrupt(f"continue with: snakejax train --resume {out}") from None
     if args.json:
         print(json.dumps({k: v for k, v in summary.items() if k != "config"}))
-    else:
-        print(f"run folder: {summary['run_dir']}")
-        print(f"best speed: {summary['best_speed']:.4f} length units/s ({summary['best_body_lengths_per_s']:.4f} body lengths/s)")
+        return 0
+    print(f"run folder: {summary['run_dir']}")
+    print(f"best speed: {summary['best_speed']:.4f} length units/s "
+          f"({summary['best_body_lengths_per_s']:.4f} body lengths/s) after {summary['iterations']} iterations")
+    print("wrote:")
+    for path in summary["artifacts"]:
+        print(f"  {path}")
+    print("measure the speed to expect from the best controller (16 nudged copies):")
+    print(f"  {evaluate_command(summary['best_controller'], summary['config'])}")
+    print(f"note: {ARTIFACTS_NOTE}.")
     return 0
+
+
+def evaluate_command(controller: str, config: dict, nudges: int = 16) -> str:
+    """The ``snakejax evaluate`` command that scores ``controller`` on the run's ground."""
+    parts = ["snakejax", "evaluate", str(controller), "--nudges", str(nudges)]
+    if config["slope"] != 0.0:
+        parts += ["--slope", plain(config["slope"])]
+    if config["terrain"] == "bumps":
+        parts += ["--terrain", "bumps"]
+        for key in ("bump_height", "bump_width", "bump_density", "terrain_seed", "terrains"):
+            if config[key] != TRAIN[key]:
+                parts += [f"--{key.replace('_', '-')}", plain(config[key])]
+    for key, flag in (("friction", "--friction"), ("dt", "--dt"), ("heading_deg", "--heading")):
+        if config[key] != TRAIN[key]:
+            parts += [flag, plain(config[key])]
+    return " ".join(parts)
+
+
+def _new_config(args):
+    fill_terrain_defaults(args, TRAIN["slope"])
+    for dest, field in FIELDS.items():
+        if getattr(args, dest) is None:
+            setattr(args, dest, TRAIN[field])
+    slopes = [args.slope] if args.slopes is None else _parse_floats(args.slopes, "--slopes")
+    flag = "--slope" if args.slopes is None else "--slopes"
+    if not (math.isfinite(args.friction) and args.friction >= 0):
+        raise ValueError(f"--friction must be finite and >= 0, got {plain(args.friction)}")
+    for s in slopes:
+        if math.isfinite(s) and abs(s) > args.friction:
+            raise ValueError(
+                f"{flag} {plain(s)}: steeper than the friction cone (--friction {plain(args.friction)}): "
+                f"on a slope ratio beyond the friction coefficient the worm cannot stand, it slides; "
+                f"use |slope| <= {plain(args.friction)}")
+    terrain_from_args(args)  # option errors name the flag
+    kind = terrain_kind(args)
+    from ..train import TrainConfig
+
+    return TrainConfig(
+        terrain="flat" if kind == "slope" else kind,
+        bump_height=args.bump_height,
+        bump_width=args.bump_width,
+        bump_density=args.bump_density,
+        terrains=args.terrains,
+        terrain_seed=args.terrain_seed,
+        joints=args.joints,
+        steer=args.steer,
+        heading_deg=args.heading,
+        heading_penalty=args.heading_penalty,
+        strategy=args.strategy,
+        population=args.population,
+        iterations=args.iterations,
+        seed=args.seed,
+        slope=slopes[0],
+        extra_slopes=tuple(slopes[1:]),
+        aggregate=args.aggregate,
+        replicas=args.replicas,
+        replica_noise=args.replica_noise,
+        friction=args.friction,
+        dt=args.dt,
+        neighbour_scale=args.neighbour_scale,
+        cooling=args.cooling,
+        march_time=args.march_time,
+        max_pause=args.max_pause,
+        n_cycles=args.cycles,
+        dtype=args.dtype,
+    )
+
+
+def _resume_config(args):
+    """The run folder of a ``--resume`` (and None: the run's config.json is the config);
+    ``ValueError`` naming the first typed flag that differs from the run's ``config.json``."""
+    run_dir = check_run_folder(args.resume)
+    if args.out is not None and pathlib.Path(args.out).resolve() != run_dir.resolve():
+        raise ValueError(f"--out {args.out}: a resumed run stays in its folder (--resume {args.resume}); drop --out")
+    try:
+        saved = json.loads((run_dir / "config.json").read_text())
+    except json.JSONDecodeError as e:
+        raise ValueError(f"--resume {args.resume}: corrupt config.json ({e})") from None
+    if not isinstance(saved, dict):
+        raise ValueError(f"--resume {args.resume}: config.json is not a snakejax TrainConfig")
+    saved = {**TRAIN, **saved}  # fields added after the run was written hold their defaults
+    for flag, typed, theirs in _typed_settings(args, saved):
+        if typed != theirs:
+            raise ValueError(
+                f"--resume {args.resume}: {flag} {_show(typed)} differs from the run's {_show(theirs)} "
+                f"(a resumed run keeps its settings; only --iterations may change)")
+    if args.iterations is not None and args.iterations < 1:
+        raise ValueError(f"--iterations must be a positive integer, got {args.iterations}")
+    _enable_x64(saved["dtype"])
+    return run_dir, None
+
+
+def _typed_settings(args, saved: dict):
+    """(flag, value typed, the run's value) for each training flag typed (but --iterations)."""
+    for dest, field in FIELDS.items():
+        v = getattr(args, dest)
+        if v is None or dest == "iterations":
+            continue
+        theirs = saved[field]
+        if isinstance(v, float) and isinstance(theirs, (int, float)) and not isinstance(theirs, bool):
+            theirs = float(theirs)
+        yield "--" + dest.replace("_", "-"), v, theirs
+    theirs = [float(saved["slope"]), *(float(s) for s in saved["extra_slopes"])]
+    if args.slopes is not None:
+        yield "--slopes", _parse_floats(args.slopes, "--slopes"), theirs
+    elif args.slope is not None:
+        yield "--slope", [args.slope], theirs
+    if args.terrain is not None:
+        yield "--terrain", "flat" if args.terrain == "slope" else args.terrain, saved["terrain"]
+
+
+def _show(v) -> str:
+    if isinstance(v, bool):
+        return "on" if v else "off"
+    if isinstance(v, (list, tuple)):
+        return ",".join(plain(x) for x in v)
+    return plain(v)
+
+
+def check_run_folder(value, flag: str = "--resume") -> pathlib.Path:
+    """``value`` must be a run folder (a folder holding config.json)."""
+    path = pathlib.Path(value)
+    if not path.exists():
+        raise FileNotFoundError(f"{flag} {value}: run folder does not exist")
+    if not path.is_dir():
+        raise NotADirectoryError(f"{flag} {value}: is not a run folder (it is a file)")
+    if not (path / "config.json").is_file():
+        raise FileNotFoundError(f"{flag} {value}: is not a run folder (it holds no config.json)")
+    return path
+
+
+def _enable_x64(dtype) -> None:
+    if dtype == "float64":
+        import jax
+
+        jax.config.update("jax_enable_x64", True)
 
 
 def _parse_floats(text: str, flag: str) -> list[float]:
@@ -104,9 +260,3 @@ def _parse_floats(text: str, flag: str) -> list[float]:
         raise ValueError(f"{flag} is empty")
     return vals
 
-
-def _resume_dtype(run_dir) -> str | None:
-    try:
-        return json.loads((pathlib.Path(run_dir) / "config.json").read_text()).get("dtype")
-    except Exception:
-        return None

@@ -1,0 +1,49 @@
+"""The defaults the commands show in ``--help``, written out so that ``--help`` needs no jax.
+
+Each value has one source elsewhere (named beside it); ``tests/test_cli_errors.py`` checks that
+they agree, so a changed source fails a test instead of a help text going stale.
+"""
+
+from __future__ import annotations
+
+DEFAULT_DT = 2e-3  # snakejax.physics.simulate.DEFAULT_DT (= snakejax.task.evaluate.DEFAULT_DT)
+FRICTION = 1.0  # snakejax.model.system.ContactParams().friction
+BUMP_HEIGHT, BUMP_WIDTH, BUMP_DENSITY = 0.05, 0.5, 0.5  # snakejax.model.terrain
+TERRAIN_KINDS = ("flat", "slope", "bumps")  # snakejax.model.terrain.TERRAIN_KINDS
+PRESETS = ("lee2009",)  # snakejax.control.controller.PRESETS
+STRATEGIES = ("metropolis", "restart")  # sorted(snakejax.search.anneal.STRATEGIES)
+AGGREGATES = ("mean", "min")  # snakejax.train.AGGREGATES
+
+TRAIN = {  # dataclasses.asdict(snakejax.train.TrainConfig())
+    "strategy": "restart",
+    "population": 64,
+    "iterations": 15,
+    "seed": 0,
+    "slope": 0.0,
+    "extra_slopes": (),
+    "aggregate": "mean",
+    "replicas": 1,
+    "replica_noise": 1e-4,
+    "friction": FRICTION,
+    "dt": DEFAULT_DT,
+    "n_nodes": 9,
+    "r0": 1.0,
+    "cooling": 0.99,
+    "neighbour_scale": 0.05,
+    "temperature0": 0.05,
+    "temperature_cooling": 0.97,
+    "march_time": 3.0,
+    "max_pause": 2.0,
+    "n_cycles": 3,
+    "dtype": "float32",
+    "terrain": "flat",
+    "bump_height": BUMP_HEIGHT,
+    "bump_width": BUMP_WIDTH,
+    "bump_density": BUMP_DENSITY,
+    "terrains": 1,
+    "terrain_seed": 0,
+    "joints": "pitch",
+    "steer": False,
+    "heading_deg": 0.0,
+    "heading_penalty": 0.0,
+}
