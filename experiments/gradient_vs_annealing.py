@@ -80,6 +80,7 @@ def main(argv=None) -> int:
 
     log(report.provenance_line(prov))
     body, ledger = runner.run(settings, log, diagnostics=args.diagnostics)
+    prov["engine"] = report.ENGINES[ledger.engine]
     seconds = time.perf_counter() - t_start
     cmd = f"python {SCRIPT} " + " ".join(argv if argv is not None else sys.argv[1:])
     summary = dict(command=cmd.strip(), seconds=seconds, provenance=prov, **body)

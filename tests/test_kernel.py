@@ -259,3 +259,41 @@ def test_unusable_cache_falls_back_to_the_temporary_directory(monkeypatch, tmp_p
     (tmp_path / "tmp").mkdir()
     root = build._writable_cache()
     assert root.parent == tmp_path / "tmp" and os.access(root, os.W_OK)
+
+
+@needs_kernel
+def test_ledger_runs_the_kernel_and_agrees_with_the_jax_engine():
+    """The optimizer comparison's ledger takes the fused kernels where they run its system
+    (the 4-segment worm of the gradient test above, so the builds are shared): values and
+    gradients equal the JAX engine's in float64, every row is recorded once, and a system
+    whose leaves differ from its spec's stays on the JAX engine."""
+    import sys
+
+    import equinox as eqx
+
+    from snakejax.search.ledger import Ledger
+    from snakejax.task.evaluate import ground_system
+
+    sys.path.insert(0, os.path.join(os.path.dirname(__file__), "..", "experiments"))
+    from engine_ab import short_objective
+
+    cfg, spec = short_objective(), sj.WormSpec(n_segments=4, n_muscles=3)
+    system = ground_system(spec, sj.ContactParams(), 0.05, jnp.float64)
+    n = sj.horizon_steps(cfg, sj.DEFAULT_DT)
+    fast = Ledger(system, sj.DEFAULT_DT, n, LAYOUT, cfg, chunk=4)
+    plain = Ledger(system, sj.DEFAULT_DT, n, LAYOUT, cfg, chunk=4, engine="jax")
+    assert fast.engine == "kernel" and plain.engine == "jax"
+    th = _thetas(5, seed=4)
+    s_k, sc_k, g_k = fast.evaluate(th, run_id=1, gradient=True)
+    s_j, sc_j, g_j = plain.evaluate(th, run_id=1, gradient=True)
+    np.testing.assert_allclose(s_k, s_j, rtol=0, atol=1e-10)
+    np.testing.assert_allclose(sc_k, sc_j, rtol=0, atol=1e-10)
+    np.testing.assert_allclose(g_k, g_j, rtol=1e-8, atol=1e-8 * np.abs(g_j).max())
+    v_k, _ = fast.evaluate(th[:3], run_id=2)
+    np.testing.assert_array_equal(v_k, s_k[:3])  # the value kernel is the gradient kernel's forward pass
+    table = fast.table()
+    assert len(table["kind"]) == 8 and list(np.unique(table["run"])) == [1, 2]
+    damped = eqx.tree_at(lambda s: s.joint_damping, system, system.joint_damping * 2)
+    assert Ledger(damped, sj.DEFAULT_DT, n, LAYOUT, cfg, chunk=4).engine == "jax"
+    with pytest.raises(ValueError, match="plain system"):
+        Ledger(damped, sj.DEFAULT_DT, n, LAYOUT, cfg, chunk=4, engine="kernel")

@@ -27,8 +27,13 @@ from . import ROOT
 from .methods import FAMILIES
 from .settings import Settings
 
-ENGINE = "snakejax one engine (snakejax.physics: batch-last, each ledger chunk one native batch)"
-"""What ran the rollouts (the two earlier engines, reference and SoA, are gone)."""
+ENGINES = {
+    "jax": "snakejax one engine (snakejax.physics: batch-last, each ledger chunk one native batch)",
+    "kernel": "snakejax one engine (the fused CPU kernel generated from snakejax.physics, every ledger call one batch)",
+}
+"""What ran the rollouts, by :attr:`snakejax.search.ledger.Ledger.engine` (the two earlier
+engines, reference and SoA, are gone)."""
+ENGINE = ENGINES["jax"]
 
 PROVENANCE_COLUMNS = ("commit", "dirty", "engine")
 """Provenance columns appended to every row of the tables."""
@@ -78,7 +83,8 @@ def provenance() -> dict:
     """Where the numbers come from, read now (call it when the run starts): ``commit``
     (``git rev-parse HEAD``, ``"unknown"`` outside a git checkout), ``dirty`` (``git status
     --porcelain`` lists any change, untracked files included; None if unknown),
-    ``dirty_files`` (how many), ``engine`` (:data:`ENGINE`) and the snakejax version."""
+    ``dirty_files`` (how many), ``engine`` (:data:`ENGINE`, until the ledger says which of
+    :data:`ENGINES` ran) and the snakejax version."""
     import snakejax
 
     head = _git("rev-parse", "HEAD")

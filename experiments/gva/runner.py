@@ -54,7 +54,7 @@ class Context:
         """Compile the ledger's programs, measure (or fix) the gradient's cost, make the problem."""
         t0 = time.perf_counter()
         self.compile_seconds = self.ledger.warm_up()
-        log(f"compiled the rollout programs in {self.compile_seconds:.1f} s")
+        log(f"compiled the rollout programs ({self.ledger.engine} engine) in {self.compile_seconds:.1f} s")
         self.gradient_factor = self.ledger.measure_gradient_factor(repeats=5 if not self.settings.quick else 2)
         log(
             f"measured: one chunk of {self.settings.chunk} values {self.ledger.value_seconds:.3f} s, "

@@ -140,7 +140,7 @@ MVEC_ISA = {64: "e", 32: "d", 16: "b"}
 def math_helpers(lanes: int, float_bytes: int, mvec: bool) -> str:
     """C++ of the math helpers for both float types (see :data:`MATH`)."""
     out = []
-    for ctype, vec, nbytes, suffix in (("float", "vf32", 4, "f"), ("double", "vf64", 8, "")):
+    for _ctype, vec, nbytes, suffix in (("float", "vf32", 4, "f"), ("double", "vf64", 8, "")):
         use_mvec = mvec and nbytes == float_bytes
         for helper, (fn, arity, in_mvec) in MATH.items():
             params = ", ".join(f"{vec} {a}" for a in "ab"[:arity])

@@ -15,7 +15,10 @@ torque program; :func:`run` is the loop itself, shared with the objective's roll
 * **Checkpointing** (``remat=True``): each block of ``stride`` steps is a ``jax.checkpoint``,
   so reverse mode stores only the block-boundary states and recomputes inside a block:
   memory O(n/stride + stride) instead of O(n) (choose stride ≈ √n) for about one extra
-  forward pass.
+  forward pass.  ``remat="steps"`` also checkpoints each step inside a block: the backward
+  pass then keeps no per-step residuals at all (it re-linearises each step from its stored
+  start state just before transposing it), trading a further forward pass for a residual
+  tape that would otherwise outgrow the caches (the fused gradient kernel's choice).
 """
 
 from __future__ import annotations
@@ -130,9 +133,12 @@ def is_ok(prm: Params, s: State) -> Bool[Array, " *batch"]:
     return finite & jnp.isfinite(s.time) & (speed < prm.blowup_speed)
 
 
-def run(prm: Params, state: State, policy_fn, carry0, dt, n_steps: int, stride: int, remat: bool = False,
+def run(prm: Params, state: State, policy_fn, carry0, dt, n_steps: int, stride: int, remat: bool | str = False,
         unroll: int = 1, method: str = "semi_implicit"):
     """The step loop.  ``policy_fn(t, state, kin, carry) -> (tau, carry)``.
+
+    ``remat``: ``False``, ``True`` (checkpoint each block of ``stride`` steps) or ``"steps"``
+    (each block and each step; module doc).
 
     Returns ``((final, carry, blew_up, blowup_time, max_depth), records)`` with the states
     every ``stride`` steps stacked on a leading axis of ``records``.
@@ -155,8 +161,12 @@ def run(prm: Params, state: State, policy_fn, carry0, dt, n_steps: int, stride: 
         depth = jnp.where(bad, depth, jnp.maximum(depth, d))
         return (s, pc_new, bad | ~ok, t_bad, depth, k), None
 
+    if remat not in (False, True, "steps"):
+        raise ValueError(f"remat must be False, True or 'steps', got {remat!r}")
+    step_fn = jax.checkpoint(one) if remat == "steps" else one
+
     def block(c, _):
-        c, _ = jax.lax.scan(one, c, None, length=stride, unroll=unroll)
+        c, _ = jax.lax.scan(step_fn, c, None, length=stride, unroll=unroll)
         return c, c[0]
 
     if remat:

@@ -58,6 +58,10 @@ class Ledger:
         gradient_factor: charge of a value-and-gradient in forward passes (default: the
             measured :data:`snakejax.task.gradients.REVERSE_COST` / ``FORWARD_COST``; see
             :meth:`measure_gradient_factor`).
+        engine: ``"auto"`` (default: the fused kernel, :func:`snakejax.task.gradients.system_kernels`,
+            where it runs this system in reverse mode, else the JAX engine), ``"kernel"`` or
+            ``"jax"``.  The kernel evaluates every row of a call at once (no chunks);
+            :attr:`engine` says which one runs.
     """
 
     def __init__(
@@ -72,6 +76,7 @@ class Ledger:
         mode: str | None = None,
         checkpoint_every="auto",
         gradient_factor: float | None = None,
+        engine: str = "auto",
     ):
         if not isinstance(chunk, int) or chunk < 1:
             raise ValueError(f"chunk must be a positive integer, got {chunk!r}")
@@ -100,11 +105,26 @@ class Ledger:
                                                       checkpoint_every=checkpoint_every)
             return out.surrogate, out.score, jnp.where(jnp.isfinite(g), g, 0.0)
 
-        # A chunk of candidates is one batch of the engine (elementwise lanes); compiled with
-        # fast math where every lane runs the vector body.
-        fm = al.fast_math_safe(chunk)
-        self._value = al.jit(value, fast_math=fm)
-        self._grad = al.jit(grad, fast_math=fm)
+        kernels = gradients.system_kernels(system, dt, n, lay, cfg, engine=engine) if self.mode == "reverse" else None
+        if kernels is None and engine == "kernel":
+            raise ValueError("engine='kernel' needs mode='reverse' (the gradient kernel is reverse mode)")
+        self.engine = "jax" if kernels is None else "kernel"
+        if kernels is not None:
+            def k_value(th):
+                out = kernels.value(th)
+                return out.surrogate, out.score
+
+            def k_grad(th):
+                out, g = kernels.value_and_grad(th)
+                return out.surrogate, out.score, np.where(np.isfinite(g), g, 0.0)
+
+            self._value, self._grad = k_value, k_grad
+        else:
+            # A chunk of candidates is one batch of the engine (elementwise lanes); compiled
+            # with fast math where every lane runs the vector body.
+            fm = al.fast_math_safe(chunk)
+            self._value = al.jit(value, fast_math=fm)
+            self._grad = al.jit(grad, fast_math=fm)
         self._rows: list[tuple] = []
         self._t0 = time.perf_counter()
         self.compile_seconds = 0.0
@@ -151,6 +171,8 @@ class Ledger:
         # compiled program per kind, and the engine is elementwise, so padding never changes
         # a row's bits.
         m = x.shape[0]
+        if self.engine == "kernel":  # all rows in one call; lanes are independent bit for bit
+            return [np.asarray(p) for p in fn(np.ascontiguousarray(x))]
         pad = (-m) % self.chunk
         xs = np.concatenate([x, np.repeat(x[-1:], pad, 0)]) if pad else x
         sizes = [self.chunk] * (xs.shape[0] // self.chunk)

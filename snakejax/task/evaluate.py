@@ -197,12 +197,14 @@ def _make_ground_kernel(fn, spec, layout, f, ground_avals):
 
 @functools.lru_cache(maxsize=16)
 def kernel_gradient(spec: WormSpec, layout: ControllerLayout, config: ObjectiveConfig, dtype: str, ground_avals,
-                    target: str, checkpoint_every: int):
+                    target: str, checkpoint_every: int, remat_steps: bool = False):
     """The fused value-and-gradient kernel of ``rollout(...).<target>`` (cached; built on first
     use).  Generated from ``jax.value_and_grad`` of the checkpointed rollout of one
     candidate: the forward loop stores each block's start state, the backward loop
-    recomputes a block and sweeps it in reverse.  Its runtime count is the number of blocks.
-    Outputs ``(value, grad (P,))`` per candidate."""
+    recomputes a block and sweeps it in reverse; with ``remat_steps`` it keeps only each step's
+    start state and re-linearises the step just before transposing it (a residual tape that
+    stays in cache).  Its runtime count is the number of blocks.  Outputs ``(Outcome,
+    grad (P,))`` per candidate, the gradient of ``Outcome.<target>``."""
     from ..kernel import codegen
 
     k = int(checkpoint_every)
@@ -210,10 +212,11 @@ def kernel_gradient(spec: WormSpec, layout: ControllerLayout, config: ObjectiveC
     def value_and_grad(system, theta, dt):
         def value(th):
             out = rollout(system, th, dt, codegen.RUNTIME_LENGTH * k, layout=layout, config=config,
-                          checkpoint_every=k)
-            return getattr(out, target)
+                          checkpoint_every=k, remat_steps=remat_steps)
+            return getattr(out, target), out
 
-        return jax.value_and_grad(value)(theta)
+        (_, outcome), grad = jax.value_and_grad(value, has_aux=True)(theta)
+        return outcome, grad
 
     return _make_ground_kernel(value_and_grad, spec, layout, jnp.dtype(dtype), ground_avals)
 

@@ -215,8 +215,116 @@ def rollout_value_and_grad(
 # -- the fused kernel -------------------------------------------------------------------------
 
 KERNEL_CHECKPOINT = 32
-"""Block length of the value-and-gradient kernel's checkpointed backward pass (measured:
-8 and 32 cost the same, 2 costs 1.6× more; memory is O(n/k + k) states per lane group)."""
+"""Block length of the value-and-gradient kernel's checkpointed backward pass (measured: 16,
+32 and 64 cost the same; memory is O(n/k + k) states per lane group)."""
+
+KERNEL_REMAT_STEPS = True
+"""The gradient kernel re-linearises each step inside a block instead of taping its
+residuals (``rollout(remat_steps=True)``): ~280 stored values a step instead of ~3,400,
+a tape that stays in L2 (measured: 5.4 instead of 8.9 forward passes)."""
+
+
+@dataclasses.dataclass(frozen=True)
+class KernelPair:
+    """The rollout kernel and the value-and-gradient kernel of one objective on one ground,
+    with the shared inputs (ground leaves, dt) they are called with.
+
+    ``value(thetas)`` gives the :class:`~snakejax.task.objective.Outcome` (B,) and
+    ``value_and_grad(thetas)`` gives ``(Outcome, d Outcome.<target> / dθ (B, P))``; both take
+    (B, P) controllers (numpy on the host, or JAX arrays inside ``jit`` with ``ffi=True``).
+    """
+
+    value_kernel: object
+    grad_kernel: object
+    shared: tuple
+    seed_of: object  # terrain whose seeds the lanes get
+    n_steps: int
+    checkpoint_every: int
+    n_params: int
+    dtype: object
+
+    def _lanes(self, thetas, xp):
+        from .evaluate import _lane_seeds
+
+        thetas = xp.asarray(thetas, self.dtype)
+        if thetas.ndim != 2 or thetas.shape[1] != self.n_params:
+            raise ValueError(f"thetas must have shape (B, {self.n_params}), got {thetas.shape}")
+        return [thetas, xp.asarray(_lane_seeds(self.seed_of, thetas.shape[0]))]
+
+    def value(self, thetas, *, ffi: bool = False):
+        if ffi:
+            return self.value_kernel.ffi(self._lanes(thetas, jnp), list(self.shared), self.n_steps)
+        return self.value_kernel.numpy(self._lanes(thetas, np), [np.asarray(x) for x in self.shared], self.n_steps)
+
+    def value_and_grad(self, thetas, *, ffi: bool = False):
+        n_blocks = -(-self.n_steps // self.checkpoint_every)
+        if ffi:
+            return self.grad_kernel.ffi(self._lanes(thetas, jnp), list(self.shared), n_blocks)
+        return self.grad_kernel.numpy(self._lanes(thetas, np), [np.asarray(x) for x in self.shared], n_blocks)
+
+
+def kernel_pair(spec, layout, config, dtype, terrain, contact, dt, n_steps, *, target: str = "surrogate",
+                checkpoint_every: int = KERNEL_CHECKPOINT) -> KernelPair:
+    """Build (cached on disk) the two kernels of ``rollout(...).<target>`` on ``terrain``.
+
+    Raises :class:`~snakejax.kernel.build.KernelUnavailable` or
+    :class:`~snakejax.kernel.codegen.UnsupportedPrimitive` where the kernel cannot be built.
+    """
+    from . import evaluate as ev
+
+    if target not in TARGETS:
+        raise ValueError(f"target must be one of {TARGETS}, got {target!r}")
+    if not isinstance(checkpoint_every, (int, np.integer)) or checkpoint_every < 1:
+        raise ValueError(f"checkpoint_every must be a positive integer, got {checkpoint_every!r}")
+    f = jnp.dtype(dtype)
+    avals, leaves = ev._ground_avals(terrain, contact, f)
+    value_kernel = ev.kernel_evaluator(spec, layout, config, f.name, avals)
+    grad_kernel = ev.kernel_gradient(spec, layout, config, f.name, avals, target, int(checkpoint_every),
+                                     KERNEL_REMAT_STEPS)
+    return KernelPair(value_kernel, grad_kernel, tuple(leaves) + (jnp.asarray(dt, f),), terrain, int(n_steps),
+                      int(checkpoint_every), layout.n_params, f)
+
+
+def system_kernels(system: System, dt: float, n_steps: int, layout: ControllerLayout | None = None,
+                   config: ObjectiveConfig | None = None, *, target: str = "surrogate",
+                   engine: str = "auto") -> KernelPair | None:
+    """The :class:`KernelPair` of ``rollout(system, ...)``, or None to stay on the JAX engine.
+
+    None where ``engine == "jax"``, where the kernel is disabled or cannot be built (one
+    warning), or where ``system`` is not the plain system of its spec, contact and terrain
+    (e.g. a damping changed by hand: the kernel bakes the spec's own leaves in).
+    ``engine="kernel"`` raises instead of falling back.
+    """
+    from ..kernel import build, codegen
+    from .evaluate import ENGINES, ground_system
+
+    if engine not in ENGINES:
+        raise ValueError(f"engine must be one of {ENGINES}, got {engine!r}")
+    if engine == "jax":
+        return None
+    if not build.enabled():
+        if engine == "kernel":
+            raise build.KernelUnavailable("the kernel is disabled (SNAKEJAX_KERNEL=0)")
+        return None
+    layout = ControllerLayout(n_muscles=system.spec.n_muscles) if layout is None else layout
+    config = ObjectiveConfig() if config is None else config
+    plain = ground_system(system.spec, system.contact, system.terrain, system.dtype)
+    same = jax.tree_util.tree_structure(plain) == jax.tree_util.tree_structure(system) and all(
+        np.array_equal(np.asarray(a), np.asarray(b))
+        for a, b in zip(jax.tree_util.tree_leaves(plain), jax.tree_util.tree_leaves(system), strict=True))
+    if not same:
+        if engine == "kernel":
+            raise ValueError("the kernel runs only the plain system of a spec, contact and terrain "
+                             "(snakejax.task.evaluate.ground_system); this one has other leaves")
+        return None
+    try:
+        return kernel_pair(system.spec, layout, config, system.dtype, system.terrain, system.contact, dt, n_steps,
+                           target=target)
+    except (build.KernelUnavailable, codegen.UnsupportedPrimitive) as e:
+        if engine == "kernel":
+            raise
+        build.warn_fallback(str(e).splitlines()[0] if str(e) else type(e).__name__)
+        return None
 
 
 def kernel_objective(
@@ -238,52 +346,38 @@ def kernel_objective(
     Returns ``f(thetas (B, P)) -> (B,)`` values of ``Outcome.<target>``: the value comes from
     the rollout kernel, and ``jax.grad`` / ``jax.vjp`` of ``f`` (a ``jax.custom_vjp``) from
     the value-and-gradient kernel generated from ``jax.value_and_grad`` of the same
-    rollout, so a gradient step costs one kernel call.  Arguments as
-    :func:`snakejax.task.evaluate.evaluate`; the ground, spec and config are fixed when
-    ``f`` is made.  Raises :class:`~snakejax.kernel.build.KernelUnavailable` where the kernel
-    cannot be built.
+    rollout, so a gradient step costs one kernel call; ``f.value_and_grad(thetas)`` gives
+    ``(values, grads)`` directly.  Arguments as :func:`snakejax.task.evaluate.evaluate`; the
+    ground, spec and config are fixed when ``f`` is made.  Raises
+    :class:`~snakejax.kernel.build.KernelUnavailable` where the kernel cannot be built.
     """
     from ..model.spec import WormSpec
     from ..model.system import ContactParams
     from ..physics.simulate import DEFAULT_DT
     from . import evaluate as ev
 
-    if target not in TARGETS:
-        raise ValueError(f"target must be one of {TARGETS}, got {target!r}")
-    k = int(checkpoint_every)
-    if k < 1:
-        raise ValueError(f"checkpoint_every must be a positive integer, got {checkpoint_every!r}")
     spec = WormSpec() if spec is None else spec
     terrain = ev._terrain(terrain, slope)
     contact = ContactParams() if contact is None else contact
     spec, config, layout, f, dt, contact, n_steps, _ = ev._prepare(
         spec, config, layout, dtype, DEFAULT_DT if dt is None else dt, slope, None, contact, n_steps, 64)
-    avals, leaves = ev._ground_avals(terrain, contact, f)
-    value_kernel = ev.kernel_evaluator(spec, layout, config, f.name, avals)
-    grad_kernel = ev.kernel_gradient(spec, layout, config, f.name, avals, target, k)
-    shared = leaves + [jnp.asarray(dt, f)]
-    n_blocks = -(-int(n_steps) // k)
+    pair = kernel_pair(spec, layout, config, f, terrain, contact, dt, n_steps, target=target,
+                       checkpoint_every=checkpoint_every)
 
-    def lanes(thetas):
-        thetas = jnp.asarray(thetas, f)
-        if thetas.ndim != 2 or thetas.shape[1] != layout.n_params:
-            raise ValueError(f"thetas must have shape (B, {layout.n_params}), got {thetas.shape}")
-        seeds = jnp.asarray(ev._lane_seeds(terrain, thetas.shape[0]))
-        return [thetas, seeds]
+    def value_and_grad(thetas):
+        out, grad = pair.value_and_grad(thetas, ffi=True)
+        return getattr(out, target), grad
 
     @jax.custom_vjp
     def objective_fn(thetas):
-        return getattr(value_kernel.ffi(lanes(thetas), shared, int(n_steps)), target)
-
-    def fwd(thetas):
-        value, grad = grad_kernel.ffi(lanes(thetas), shared, n_blocks)
-        return value, grad
+        return getattr(pair.value(thetas, ffi=True), target)
 
     def bwd(grad, ct):
         return (ct[:, None] * grad,)
 
-    objective_fn.defvjp(fwd, bwd)
-    objective_fn.value_and_grad = lambda thetas: grad_kernel.ffi(lanes(thetas), shared, n_blocks)
+    objective_fn.defvjp(value_and_grad, bwd)
+    objective_fn.value_and_grad = value_and_grad
+    objective_fn.pair = pair
     return objective_fn
 
 

@@ -254,6 +254,7 @@ def rollout(
     checkpoint_every: int | None = None,
     unroll: int = 1,
     record_every: int | None = None,
+    remat_steps: bool = False,
 ) -> Outcome:
     """Score flat controller vectors ``theta`` (*batch, n_params) on ``system``.
 
@@ -277,6 +278,10 @@ def rollout(
         checkpoint_every: for reverse-mode gradients with bounded memory: checkpoint blocks
             of this many steps; ``n_steps`` is rounded up to a multiple of it (steps after the
             measured window do not change the result).
+        remat_steps: with ``checkpoint_every``, also rematerialise every step, so the
+            backward pass stores no per-step residuals (it re-linearises each step just before
+            transposing it: one more forward pass, a tape that stays in cache; see
+            :func:`snakejax.physics.simulate.run`).  Values are unchanged.
         unroll: ``jax.lax.scan`` unroll factor of the step loop.
         record_every: also return the states every k steps (``n_steps`` a multiple of k),
             recorded by the very step loop that is scored: ``(outcome, states)`` with leaves
@@ -300,6 +305,8 @@ def rollout(
         state = broadcast_state(state, batch)
     if check_state(system, state) != batch:
         raise ValueError(f"state batch {state.batch_shape} does not match the controllers' batch {batch}")
+    if remat_steps and checkpoint_every is None:
+        raise ValueError("remat_steps needs checkpoint_every (it rematerialises the steps of each checkpointed block)")
     if record_every is not None:
         if checkpoint_every is not None:
             raise ValueError("record_every and checkpoint_every cannot be combined")
@@ -312,7 +319,7 @@ def rollout(
         k = int(checkpoint_every)
         if k < 1:
             raise ValueError(f"checkpoint_every must be a positive integer, got {checkpoint_every!r}")
-        stride, remat, total = k, True, -(-n_steps // k) * k
+        stride, remat, total = k, ("steps" if remat_steps else True), -(-n_steps // k) * k
     check_steps(total, stride)
     prm = Params(system, len(batch))
     dt = as_dt(dt, f, batch)
