@@ -138,31 +138,45 @@ def engine_gradient_cost(api, batch, dtype, dt, modes=("reverse_checkpointed",))
     return out
 
 
+def _resident_mib() -> float:
+    with open("/proc/self/statm") as fh:
+        return int(fh.read().split()[1]) * os.sysconf("SC_PAGE_SIZE") / 2**20
+
+
 def kernel_rollout(batch, dtype, n_steps, dt, threads, mode="forward"):
     """The fused CPU kernel (:mod:`snakejax.kernel`) on the objective's own rollout (random
     controllers, default gait): ``mode="forward"`` the rollout kernel, ``"reverse"`` the
-    value-and-gradient kernel (checkpointed, :data:`snakejax.task.gradients.KERNEL_CHECKPOINT`).
-    Called directly (no XLA dispatch); best of 3 after a warm-up call."""
+    value-and-gradient kernel (:func:`snakejax.task.gradients.kernel_pair`: blocks of
+    :data:`~snakejax.task.gradients.KERNEL_CHECKPOINT` steps or none, each step re-linearised).
+    Called directly (no XLA dispatch); best of 3 after a warm-up call.  Reverse rows also
+    record ``tape_mib_full_horizon``: the resident memory one thread's tapes take for one
+    lane group over the original's whole horizon (3 march/pause cycles)."""
     from snakejax.kernel import build
-    from snakejax.task import evaluate as ev
     from snakejax.task import gradients
 
     layout = sj.ControllerLayout()
     config = sj.ObjectiveConfig()
     f = jnp.dtype(dtype)
     thetas = np.asarray(layout.sample(jax.random.PRNGKey(0), (batch,)), f)
-    avals, leaves = ev._ground_avals(sj.Plane(0.0), sj.ContactParams(), f)
     t0 = time.perf_counter()
+    pair = gradients.kernel_pair(sj.WormSpec(), layout, config, f, sj.Plane(0.0), sj.ContactParams(), dt, n_steps)
+    extra = {}
     if mode == "forward":
-        kern, runs, work = ev.kernel_evaluator(sj.WormSpec(), layout, config, f.name, avals), n_steps, n_steps
+        kern, runs, work = pair.value_kernel, n_steps, n_steps
     else:
-        k = gradients.KERNEL_CHECKPOINT
-        kern = ev.kernel_gradient(sj.WormSpec(), layout, config, f.name, avals, "surrogate", k)
+        k = pair.checkpoint_every or 1  # None: one step per runtime count
+        kern = pair.grad_kernel
         runs = -(-n_steps // k)
         work = runs * k
     build_s = time.perf_counter() - t0
     args = [thetas, np.zeros(batch, np.uint32)]
-    shared = [np.asarray(x) for x in leaves] + [np.asarray(dt, f)]
+    shared = [np.asarray(x) for x in pair.shared]
+    if mode == "reverse":  # one group on this thread: its thread-local tapes stay resident after the call
+        full = -(-sj.horizon_steps(config, dt) // k)
+        before = _resident_mib()
+        kern.numpy([a[: kern.lanes] for a in args], shared, full, threads=1)
+        extra = dict(tape_mib_full_horizon=_resident_mib() - before, full_horizon_steps=full * k,
+                     checkpoint_every=pair.checkpoint_every)
     kern.numpy(args, shared, runs, threads=threads)
     best = (np.inf, None)
     for _ in range(3):
@@ -174,7 +188,7 @@ def kernel_rollout(batch, dtype, n_steps, dt, threads, mode="forward"):
     return dict(engine="kernel", impl="kernel", mode=mode, dtype=f.name, batch=batch, threads=threads, n_steps=work,
                 seconds=wall, cpu_seconds=cpu, candidate_steps_per_s=batch * work / wall,
                 candidate_steps_per_cpu_s=batch * work / cpu, compile_s=build_s, lanes=kern.lanes,
-                isa=build.vector_isa())
+                isa=build.vector_isa(), **extra)
 
 
 def matmul_peak():
@@ -337,7 +351,7 @@ def main(argv=None):
                         _line(results[-1], f"kernel forward {jnp.dtype(dtype).name} batch {b} {threads} threads")
             if not args.no_gradient:
                 for threads in (1, 2):
-                    gb = 1024
+                    gb = 4096  # the forward rows' batch: the ratio is per candidate-step of one batch
                     results.append(kernel_rollout(gb, jnp.float32, n_steps * 10, dt, threads, mode="reverse"))
                     fwd_k = [r for r in results if r["engine"] == "kernel" and r["mode"] == "forward"
                              and r["threads"] == threads and r["dtype"] == "float32"]
@@ -397,6 +411,7 @@ def main(argv=None):
     krev = [r for r in results if r["engine"] == "kernel" and r["mode"] == "reverse"]
     if krev:
         summary["kernel_reverse_vs_forward"] = {str(r["threads"]): r["cost_vs_forward"] for r in krev}
+        summary["kernel_reverse_tape_mib_full_horizon"] = krev[0]["tape_mib_full_horizon"]
     grad = [r for r in results if r["engine"] == "snakejax" and r["mode"] == "reverse_checkpointed"]
     if grad:
         summary["reverse_vs_forward"] = grad[0]["cost_vs_forward"]

@@ -45,9 +45,10 @@ def _check_worm(n_segments, n_dirs=None):
         rev = gradients.rollout_value_and_grad(system, th, DT, n, layout, SMOOTH, mode="reverse", checkpoint_every=None)
         ck = gradients.rollout_value_and_grad(system, th, DT, n, layout, SMOOTH, mode="reverse", checkpoint_every=16)
         fwd = gradients.rollout_value_and_grad(system, th, DT, n, layout, SMOOTH, mode="forward")
-        # Each step rematerialised too (the gradient kernel's scheme): no per-step residuals.
-        steps = jax.grad(lambda x: sj.rollout(system, x, DT, n, layout, SMOOTH, checkpoint_every=16,
-                                              remat_steps=True).surrogate)(th)
+        # Each step rematerialised (the gradient kernel's scheme: no per-step residuals), alone
+        # and inside checkpointed blocks.
+        steps = [jax.grad(lambda x, k=k: sj.rollout(system, x, DT, n, layout, SMOOTH, checkpoint_every=k,
+                                                    remat_steps=True).surrogate)(th) for k in (None, 16)]
         return rev, ck, fwd, steps
 
     (o_rev, g_rev), (o_ck, g_ck), (o_fwd, g_fwd), g_steps = jax.jit(grads)(theta)
@@ -57,7 +58,8 @@ def _check_worm(n_segments, n_dirs=None):
         np.testing.assert_allclose(float(o.surrogate), value, rtol=1e-12)
     # Checkpointing recomputes the same operations: equal up to rounding.
     np.testing.assert_allclose(g_ck, g_rev, rtol=1e-9, atol=1e-12 * np.abs(g_rev).max())
-    np.testing.assert_allclose(g_steps, g_ck, rtol=1e-9, atol=1e-12 * np.abs(g_rev).max())
+    for g in g_steps:
+        np.testing.assert_allclose(g, g_rev, rtol=1e-9, atol=1e-12 * np.abs(g_rev).max())
     np.testing.assert_allclose(g_fwd, g_rev, rtol=1e-7, atol=1e-9 * np.abs(g_rev).max())
     # Central differences along every coordinate (or n_dirs random directions).
     P = layout.n_params
@@ -128,8 +130,8 @@ def test_boundary_errors():
         gradients.objective(system, DT, 10, layout, SMOOTH, target="happiness")
     with pytest.raises(ValueError, match="checkpoint_every"):
         gradients.objective(system, DT, 10, layout, SMOOTH, checkpoint_every=0)
-    with pytest.raises(ValueError, match="remat_steps needs checkpoint_every"):
-        sj.rollout(system, theta, DT, 10, layout, SMOOTH, remat_steps=True)
+    with pytest.raises(ValueError, match="record_every cannot be combined"):
+        sj.rollout(system, theta, DT, 10, layout, SMOOTH, record_every=5, remat_steps=True)
     assert gradients.auto_checkpoint(7508) == 86
     assert gradients.mode_cost("reverse") == gradients.REVERSE_COST
     assert gradients.DEFAULT_MODE in gradients.MODES

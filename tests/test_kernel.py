@@ -50,6 +50,9 @@ def _prims(n_loop):
             "hash": h,
             "reduce": jnp.stack([jnp.sum(fin), jnp.max(fin), jnp.min(fin), jnp.dot(M, fin)[2]]),
             "shape": jnp.concatenate([jnp.transpose(jnp.stack([fin, y]))[::-1, 0], jnp.broadcast_to(fin[1], (2,))]),
+            # fmod's vector path (|a/b| < 2^29) and its libm lanes (beyond, b = 0 or inf, NaN, inf, -0).
+            "fmod": jnp.stack([jnp.fmod(x, y), jnp.fmod(x * 4e8, y), jnp.fmod(x * 1e9, y), jnp.fmod(x, y * 0),
+                               jnp.fmod(x, y / 0), jnp.fmod(-x, 0.25 * y)]),
             "cond": lax.cond(x[0] > 0, lambda: fin * 2, lambda: y - 1),
             "loop": loop,
         }

@@ -45,11 +45,19 @@ static inline V splat(S s) {
   return v;
 }
 
-// Whether any lane of a mask is set (a branch some candidate of the group takes).
-static inline bool any_lane(vmask m) {
-  vmask z = splat<vmask>(0);
-  return std::memcmp(&m, &z, sizeof m) != 0;
+// Whether any bit of a vector is set (OR of its 64-bit words: one vptest, no memcmp call).
+template <class V>
+static inline bool any_bit(V m) {
+  static_assert(sizeof(V) % 8 == 0, "vector of whole 64-bit words");
+  uint64_t w[sizeof(V) / 8];
+  std::memcpy(w, &m, sizeof m);
+  uint64_t acc = 0;
+  for (size_t i = 0; i < sizeof(V) / 8; ++i) acc |= w[i];
+  return acc != 0;
 }
+
+// Whether any lane of a mask is set (a branch some candidate of the group takes).
+static inline bool any_lane(vmask m) { return any_bit(m); }
 
 // XLA semantics: max/min propagate NaN (a NaN in either operand gives NaN).
 template <class V>
@@ -67,6 +75,48 @@ template <class V>
 static inline V vsign(V a) {
   V one = splat<V>(1), zero = splat<V>(0);
   return a > zero ? one : (a < zero ? -one : a);
+}
+
+// fmod for float32 lanes, bit for bit as libm's fmodf, without a call per lane: in double,
+// with q = trunc(|a| / |b|) < 2^29, |a| - q|b| is exact (a multiple of ulp(b) below 2^53 of
+// them), the rounded quotient is off by at most one and one correction each way fixes it;
+// the result takes the sign of a.  Lanes outside that range (|a/b| >= 2^29, b = 0, an
+// infinite or NaN operand) go to libm.  Each half of the lanes is done as one native vector
+// of doubles (a W-lane vector of doubles is two registers, and GCC scalarises its compares).
+typedef float vf32h __attribute__((vector_size(2 * W)));
+typedef double vf64h __attribute__((vector_size(4 * W)));
+typedef int64_t vi64h __attribute__((vector_size(4 * W)));
+typedef int32_t vi32h __attribute__((vector_size(2 * W)));
+
+static inline vf32h fmod_half(vf32h a, vf32h b, bool& rest) {
+  vf64h x = __builtin_convertvector(a, vf64h), y = __builtin_convertvector(b, vf64h);
+  x = x < 0 ? -x : x;
+  y = y < 0 ? -y : y;
+  vi64h ok = (y > 0) & (y < __builtin_inf()) & (x < y * 0x1p29);
+  vf64h q = __builtin_convertvector(__builtin_convertvector(ok ? x / y : vf64h{} , vi32h), vf64h);
+  vf64h r = x - q * y;
+  r = r < 0 ? r + y : r;
+  r = r >= y ? r - y : r;
+  rest = rest || any_bit(~ok);
+  vf32h m = __builtin_convertvector(r, vf32h);
+  return (vf32h)((vi32h)m | ((vi32h)a & (vi32h){} + (int32_t)0x80000000u));
+}
+
+static inline vf32 vfmod(vf32 a, vf32 b) {
+  vf32h ah[2], bh[2], oh[2];
+  std::memcpy(ah, &a, sizeof a);
+  std::memcpy(bh, &b, sizeof b);
+  bool rest = false;
+  oh[0] = fmod_half(ah[0], bh[0], rest);
+  oh[1] = fmod_half(ah[1], bh[1], rest);
+  vf32 out;
+  std::memcpy(&out, oh, sizeof out);
+  if (__builtin_expect(rest, 0))  // the lanes outside the exact range, by libm
+    for (int i = 0; i < W; ++i) {
+      float ax = __builtin_fabsf(a[i]), ay = __builtin_fabsf(b[i]);
+      if (!(ay > 0 && ay < __builtin_inff() && (double)ax < (double)ay * 0x1p29)) out[i] = fmodf(a[i], b[i]);
+    }
+  return out;
 }
 
 // The transcendental helpers (vsin, vexp, ... : libmvec where it has them, else libm per

@@ -15,10 +15,12 @@ torque program; :func:`run` is the loop itself, shared with the objective's roll
 * **Checkpointing** (``remat=True``): each block of ``stride`` steps is a ``jax.checkpoint``,
   so reverse mode stores only the block-boundary states and recomputes inside a block:
   memory O(n/stride + stride) instead of O(n) (choose stride ≈ √n) for about one extra
-  forward pass.  ``remat="steps"`` also checkpoints each step inside a block: the backward
-  pass then keeps no per-step residuals at all (it re-linearises each step from its stored
-  start state just before transposing it), trading a further forward pass for a residual
-  tape that would otherwise outgrow the caches (the fused gradient kernel's choice).
+  forward pass.  ``remat="steps"`` checkpoints each step instead: the forward pass keeps
+  every step's start state (O(n) memory, ~280 values a step) and the backward pass
+  re-linearises each step just before transposing it, so no per-step residual tape exists
+  and nothing is recomputed twice (the fused gradient kernel's choice: its tape streams
+  through memory instead of overflowing the caches).  ``remat="blocks+steps"`` does both:
+  O(n/stride + stride) memory for one more forward pass.
 """
 
 from __future__ import annotations
@@ -133,12 +135,17 @@ def is_ok(prm: Params, s: State) -> Bool[Array, " *batch"]:
     return finite & jnp.isfinite(s.time) & (speed < prm.blowup_speed)
 
 
+REMAT = (False, True, "steps", "blocks+steps")
+"""What :func:`run` rematerialises in reverse mode: nothing, blocks of ``stride`` steps,
+each step, or both (module doc)."""
+
+
 def run(prm: Params, state: State, policy_fn, carry0, dt, n_steps: int, stride: int, remat: bool | str = False,
         unroll: int = 1, method: str = "semi_implicit"):
     """The step loop.  ``policy_fn(t, state, kin, carry) -> (tau, carry)``.
 
-    ``remat``: ``False``, ``True`` (checkpoint each block of ``stride`` steps) or ``"steps"``
-    (each block and each step; module doc).
+    ``remat``: ``False``, ``True`` (checkpoint each block of ``stride`` steps), ``"steps"``
+    (each step) or ``"blocks+steps"`` (both; module doc).
 
     Returns ``((final, carry, blew_up, blowup_time, max_depth), records)`` with the states
     every ``stride`` steps stacked on a leading axis of ``records``.
@@ -161,19 +168,23 @@ def run(prm: Params, state: State, policy_fn, carry0, dt, n_steps: int, stride: 
         depth = jnp.where(bad, depth, jnp.maximum(depth, d))
         return (s, pc_new, bad | ~ok, t_bad, depth, k), None
 
-    if remat not in (False, True, "steps"):
-        raise ValueError(f"remat must be False, True or 'steps', got {remat!r}")
-    step_fn = jax.checkpoint(one) if remat == "steps" else one
+    if remat not in REMAT:
+        raise ValueError(f"remat must be one of {REMAT}, got {remat!r}")
+    step_fn = jax.checkpoint(one) if remat in ("steps", "blocks+steps") else one
 
     def block(c, _):
         c, _ = jax.lax.scan(step_fn, c, None, length=stride, unroll=unroll)
         return c, c[0]
 
-    if remat:
+    if remat in (True, "blocks+steps"):
         block = jax.checkpoint(block)
     init = (state, carry0, jnp.zeros(batch, bool), jnp.full(batch, jnp.inf, f), jnp.zeros(batch, f),
             jnp.zeros((), jnp.int32))
-    (s, pc, bad, t_bad, depth, _), states = jax.lax.scan(block, init, None, length=n_steps // stride)
+    if n_steps == stride:  # one block: no outer loop of length 1 (its body would hold the whole tape)
+        (s, pc, bad, t_bad, depth, _), last = block(init, None)
+        states = jax.tree_util.tree_map(lambda x: x[None], last)
+    else:
+        (s, pc, bad, t_bad, depth, _), states = jax.lax.scan(block, init, None, length=n_steps // stride)
     return (s, pc, bad, t_bad, depth), states
 
 

@@ -197,21 +197,22 @@ def _make_ground_kernel(fn, spec, layout, f, ground_avals):
 
 @functools.lru_cache(maxsize=16)
 def kernel_gradient(spec: WormSpec, layout: ControllerLayout, config: ObjectiveConfig, dtype: str, ground_avals,
-                    target: str, checkpoint_every: int, remat_steps: bool = False):
+                    target: str, checkpoint_every: int | None, remat_steps: bool = False):
     """The fused value-and-gradient kernel of ``rollout(...).<target>`` (cached; built on first
-    use).  Generated from ``jax.value_and_grad`` of the checkpointed rollout of one
-    candidate: the forward loop stores each block's start state, the backward loop
-    recomputes a block and sweeps it in reverse; with ``remat_steps`` it keeps only each step's
-    start state and re-linearises the step just before transposing it (a residual tape that
-    stays in cache).  Its runtime count is the number of blocks.  Outputs ``(Outcome,
+    use), generated from ``jax.value_and_grad`` of the rollout of one candidate.  With
+    ``checkpoint_every=k`` the forward loop stores each block's start state and the backward
+    loop recomputes a block and sweeps it in reverse (its runtime count is the number of
+    blocks); with ``None`` the forward loop stores every step's start state (runtime count:
+    steps).  ``remat_steps`` re-linearises each step just before transposing it instead of
+    taping its residuals (see :func:`snakejax.task.objective.rollout`).  Outputs ``(Outcome,
     grad (P,))`` per candidate, the gradient of ``Outcome.<target>``."""
     from ..kernel import codegen
 
-    k = int(checkpoint_every)
+    k = None if checkpoint_every is None else int(checkpoint_every)
 
     def value_and_grad(system, theta, dt):
         def value(th):
-            out = rollout(system, th, dt, codegen.RUNTIME_LENGTH * k, layout=layout, config=config,
+            out = rollout(system, th, dt, codegen.RUNTIME_LENGTH * (k or 1), layout=layout, config=config,
                           checkpoint_every=k, remat_steps=remat_steps)
             return getattr(out, target), out
 

@@ -214,14 +214,17 @@ def rollout_value_and_grad(
 
 # -- the fused kernel -------------------------------------------------------------------------
 
-KERNEL_CHECKPOINT = 32
-"""Block length of the value-and-gradient kernel's checkpointed backward pass (measured: 16,
-32 and 64 cost the same; memory is O(n/k + k) states per lane group)."""
+KERNEL_CHECKPOINT: int | None = None
+"""Block length of the value-and-gradient kernel's checkpointed backward pass, or None: no
+blocks, the forward pass keeps every step's start state (~280 values a step, streamed
+through memory: ~70 MB a thread over the original's 15-s horizon) and nothing is computed
+twice.  Measured (``experiments/benchmark.py``): blocks of 16-64 steps cost one more forward
+pass (5.9 forward passes in all); None costs 4.8."""
 
 KERNEL_REMAT_STEPS = True
-"""The gradient kernel re-linearises each step inside a block instead of taping its
-residuals (``rollout(remat_steps=True)``): ~280 stored values a step instead of ~3,400,
-a tape that stays in L2 (measured: 5.4 instead of 8.9 forward passes)."""
+"""The gradient kernel re-linearises each step instead of taping its residuals
+(``rollout(remat_steps=True)``): ~280 stored values a step instead of ~3,400 (measured: a
+taped block of 32 steps overflows L2 and costs 8.9 forward passes)."""
 
 
 @dataclasses.dataclass(frozen=True)
@@ -239,7 +242,7 @@ class KernelPair:
     shared: tuple
     seed_of: object  # terrain whose seeds the lanes get
     n_steps: int
-    checkpoint_every: int
+    checkpoint_every: int | None
     n_params: int
     dtype: object
 
@@ -257,14 +260,15 @@ class KernelPair:
         return self.value_kernel.numpy(self._lanes(thetas, np), [np.asarray(x) for x in self.shared], self.n_steps)
 
     def value_and_grad(self, thetas, *, ffi: bool = False):
-        n_blocks = -(-self.n_steps // self.checkpoint_every)
+        k = self.checkpoint_every
+        n_blocks = self.n_steps if k is None else -(-self.n_steps // k)
         if ffi:
             return self.grad_kernel.ffi(self._lanes(thetas, jnp), list(self.shared), n_blocks)
         return self.grad_kernel.numpy(self._lanes(thetas, np), [np.asarray(x) for x in self.shared], n_blocks)
 
 
 def kernel_pair(spec, layout, config, dtype, terrain, contact, dt, n_steps, *, target: str = "surrogate",
-                checkpoint_every: int = KERNEL_CHECKPOINT) -> KernelPair:
+                checkpoint_every: int | None = KERNEL_CHECKPOINT) -> KernelPair:
     """Build (cached on disk) the two kernels of ``rollout(...).<target>`` on ``terrain``.
 
     Raises :class:`~snakejax.kernel.build.KernelUnavailable` or
@@ -274,15 +278,15 @@ def kernel_pair(spec, layout, config, dtype, terrain, contact, dt, n_steps, *, t
 
     if target not in TARGETS:
         raise ValueError(f"target must be one of {TARGETS}, got {target!r}")
-    if not isinstance(checkpoint_every, (int, np.integer)) or checkpoint_every < 1:
-        raise ValueError(f"checkpoint_every must be a positive integer, got {checkpoint_every!r}")
+    if checkpoint_every is not None and (not isinstance(checkpoint_every, (int, np.integer)) or checkpoint_every < 1):
+        raise ValueError(f"checkpoint_every must be None or a positive integer, got {checkpoint_every!r}")
+    k = None if checkpoint_every is None else int(checkpoint_every)
     f = jnp.dtype(dtype)
     avals, leaves = ev._ground_avals(terrain, contact, f)
     value_kernel = ev.kernel_evaluator(spec, layout, config, f.name, avals)
-    grad_kernel = ev.kernel_gradient(spec, layout, config, f.name, avals, target, int(checkpoint_every),
-                                     KERNEL_REMAT_STEPS)
+    grad_kernel = ev.kernel_gradient(spec, layout, config, f.name, avals, target, k, KERNEL_REMAT_STEPS)
     return KernelPair(value_kernel, grad_kernel, tuple(leaves) + (jnp.asarray(dt, f),), terrain, int(n_steps),
-                      int(checkpoint_every), layout.n_params, f)
+                      k, layout.n_params, f)
 
 
 def system_kernels(system: System, dt: float, n_steps: int, layout: ControllerLayout | None = None,
@@ -339,7 +343,7 @@ def kernel_objective(
     n_steps: int | None = None,
     dtype="float32",
     target: str = "surrogate",
-    checkpoint_every: int = KERNEL_CHECKPOINT,
+    checkpoint_every: int | None = KERNEL_CHECKPOINT,
 ) -> Callable:
     """A batched, differentiable objective run by the fused CPU kernel (:mod:`snakejax.kernel`).
 

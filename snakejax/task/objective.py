@@ -278,10 +278,11 @@ def rollout(
         checkpoint_every: for reverse-mode gradients with bounded memory: checkpoint blocks
             of this many steps; ``n_steps`` is rounded up to a multiple of it (steps after the
             measured window do not change the result).
-        remat_steps: with ``checkpoint_every``, also rematerialise every step, so the
-            backward pass stores no per-step residuals (it re-linearises each step just before
-            transposing it: one more forward pass, a tape that stays in cache; see
-            :func:`snakejax.physics.simulate.run`).  Values are unchanged.
+        remat_steps: also rematerialise every step, so the backward pass stores no
+            per-step residuals (it re-linearises each step just before transposing it); with
+            ``checkpoint_every`` inside each block (one more forward pass), without it over
+            the whole rollout (every step's start state is kept: O(n) memory, no block
+            recomputed).  See :func:`snakejax.physics.simulate.run`.  Values are unchanged.
         unroll: ``jax.lax.scan`` unroll factor of the step loop.
         record_every: also return the states every k steps (``n_steps`` a multiple of k),
             recorded by the very step loop that is scored: ``(outcome, states)`` with leaves
@@ -305,21 +306,19 @@ def rollout(
         state = broadcast_state(state, batch)
     if check_state(system, state) != batch:
         raise ValueError(f"state batch {state.batch_shape} does not match the controllers' batch {batch}")
-    if remat_steps and checkpoint_every is None:
-        raise ValueError("remat_steps needs checkpoint_every (it rematerialises the steps of each checkpointed block)")
     if record_every is not None:
-        if checkpoint_every is not None:
-            raise ValueError("record_every and checkpoint_every cannot be combined")
+        if checkpoint_every is not None or remat_steps:
+            raise ValueError("record_every cannot be combined with checkpoint_every or remat_steps")
         stride, remat, total = int(record_every), False, n_steps
         if stride < 1 or n_steps % stride:
             raise ValueError(f"record_every must be a positive integer dividing n_steps={n_steps}, got {record_every!r}")
     elif checkpoint_every is None:
-        stride, remat, total = n_steps, False, n_steps
+        stride, remat, total = n_steps, ("steps" if remat_steps else False), n_steps
     else:
         k = int(checkpoint_every)
         if k < 1:
             raise ValueError(f"checkpoint_every must be a positive integer, got {checkpoint_every!r}")
-        stride, remat, total = k, ("steps" if remat_steps else True), -(-n_steps // k) * k
+        stride, remat, total = k, ("blocks+steps" if remat_steps else True), -(-n_steps // k) * k
     check_steps(total, stride)
     prm = Params(system, len(batch))
     dt = as_dt(dt, f, batch)
