@@ -138,19 +138,15 @@ def engine_gradient_cost(api, batch, dtype, dt, modes=("reverse_checkpointed",))
     return out
 
 
-def _resident_mib() -> float:
-    with open("/proc/self/statm") as fh:
-        return int(fh.read().split()[1]) * os.sysconf("SC_PAGE_SIZE") / 2**20
-
-
 def kernel_rollout(batch, dtype, n_steps, dt, threads, mode="forward"):
     """The fused CPU kernel (:mod:`snakejax.kernel`) on the objective's own rollout (random
     controllers, default gait): ``mode="forward"`` the rollout kernel, ``"reverse"`` the
     value-and-gradient kernel (:func:`snakejax.task.gradients.kernel_pair`: blocks of
     :data:`~snakejax.task.gradients.KERNEL_CHECKPOINT` steps or none, each step re-linearised).
     Called directly (no XLA dispatch); best of 3 after a warm-up call.  Reverse rows also
-    record ``tape_mib_full_horizon``: the resident memory one thread's tapes take for one
-    lane group over the original's whole horizon (3 march/pause cycles)."""
+    record ``tape_mib_full_horizon``: the per-thread buffers (:meth:`Kernel.tape_bytes`) one
+    thread holds over the original's whole horizon (3 march/pause cycles); a call holds that
+    once per thread, whatever the batch."""
     from snakejax.kernel import build
     from snakejax.task import gradients
 
@@ -171,11 +167,9 @@ def kernel_rollout(batch, dtype, n_steps, dt, threads, mode="forward"):
     build_s = time.perf_counter() - t0
     args = [thetas, np.zeros(batch, np.uint32)]
     shared = [np.asarray(x) for x in pair.shared]
-    if mode == "reverse":  # one group on this thread: its thread-local tapes stay resident after the call
+    if mode == "reverse":  # exact: the kernel's own list of per-thread buffers
         full = -(-sj.horizon_steps(config, dt) // k)
-        before = _resident_mib()
-        kern.numpy([a[: kern.lanes] for a in args], shared, full, threads=1)
-        extra = dict(tape_mib_full_horizon=_resident_mib() - before, full_horizon_steps=full * k,
+        extra = dict(tape_mib_full_horizon=kern.tape_bytes(full) / 2**20, full_horizon_steps=full * k,
                      checkpoint_every=pair.checkpoint_every)
     kern.numpy(args, shared, runs, threads=threads)
     best = (np.inf, None)

@@ -233,6 +233,8 @@ def test_gradient_kernel_matches_jax_and_finite_differences():
     th = _thetas(8, seed=4)
     value = np.asarray(fobj(th))
     grad = np.asarray(jax.grad(lambda x: jnp.sum(fobj(x)))(th))
+    tape = fobj.pair.grad_kernel  # every step's start state on the tape: memory linear in the horizon
+    assert tape.tape_bytes(2000) - tape.tape_bytes(1000) == tape.tape_bytes(1000) - tape.tape_bytes(0) > 0
     v2, g2 = fobj.value_and_grad(th)
     np.testing.assert_array_equal(np.asarray(v2), value)
     np.testing.assert_array_equal(np.asarray(g2), grad)

@@ -143,8 +143,8 @@ def math_helpers(lanes: int, float_bytes: int, mvec: bool) -> str:
     for _ctype, vec, nbytes, suffix in (("float", "vf32", 4, "f"), ("double", "vf64", 8, "")):
         use_mvec = mvec and nbytes == float_bytes
         for helper, (fn, arity, in_mvec) in MATH.items():
-            if helper == "vfmod" and vec == "vf32":
-                continue  # runtime.h: exact and vectorised
+            if (helper == "vfmod" and vec == "vf32") or helper == "vsqrt":
+                continue  # runtime.h: vectorised (fmodf exactly, sqrt as one instruction)
             params = ", ".join(f"{vec} {a}" for a in "ab"[:arity])
             if use_mvec and in_mvec:
                 sym = f"_ZGV{MVEC_ISA[lanes * float_bytes]}N{lanes}{'v' * arity}_{fn}{suffix}"

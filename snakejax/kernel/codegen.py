@@ -98,6 +98,7 @@ class Lowering:
     """Emit C++ statements for jaxprs; ``float_dtype`` sets the mask width."""
 
     def __init__(self, float_dtype: str):
+        self.tapes: list[tuple[str, str, int]] = []  # per buffer: dtype, rows (C expression), row size
         self.float_dtype = float_dtype
         self.mask_width = WIDTH[float_dtype]
         self.lines: list[str] = []
@@ -547,6 +548,7 @@ class Lowering:
     def buffer(self, dtype: str, rows: str, size: int) -> str:
         """A per-thread buffer of ``rows × size`` lane vectors (allocated once, grown as needed)."""
         name = self.fresh("tape")
+        self.tapes.append((dtype, rows, size))
         self.emit(f"static thread_local std::vector<{VEC[dtype]}> {name}_v;")
         self.emit(f"if ({name}_v.size() < (size_t)({rows}) * {size}) {name}_v.resize((size_t)({rows}) * {size});")
         # One pointer per buffer: thread_local storage read once, not per access.
@@ -665,7 +667,9 @@ def lower_function(closed_jaxpr, inputs: list[Port], float_dtype: str, name: str
 
     ``in[k]`` holds input k as ``size`` consecutive vectors of lanes (the driver gathers
     candidates into lanes and splats shared inputs); ``out[k]`` receives output k the same
-    way.  Returns ``(source, outputs)`` with the output :class:`Port`s.
+    way.  Returns ``(source, outputs, runtime loops, tapes)``: the output :class:`Port`s, how
+    many loops run ``n_steps`` times, and each per-thread buffer as ``(dtype, rows, size)``
+    (rows ``"n_steps"`` or a number).
     """
     jaxpr, consts = closed_jaxpr.jaxpr, closed_jaxpr.consts
     low = Lowering(float_dtype)
@@ -702,4 +706,4 @@ def lower_function(closed_jaxpr, inputs: list[Port], float_dtype: str, name: str
     body = "\n".join(low.consts + low.lines)
     src = (f"static void {name}(const void* const* in, void* const* out, int64_t n_steps) {{\n"
            f"  (void)n_steps;\n{body}\n}}\n")
-    return src, outputs, low.runtime_loops
+    return src, outputs, low.runtime_loops, tuple(low.tapes)

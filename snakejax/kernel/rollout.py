@@ -71,6 +71,18 @@ class Kernel:
     out_tree: object
     source: str
     build_seconds: float
+    tapes: tuple = ()  # per-thread buffers: (dtype, rows "n_steps" or a number, row size in lane vectors)
+    float_dtype: str = "float32"
+
+    def tape_bytes(self, n_steps: int) -> int:
+        """Bytes of the per-thread buffers (scan tapes, stacked values) one thread holds for a
+        call of runtime count ``n_steps``: each lane vector is ``lanes`` elements."""
+        total = 0
+        for dtype, rows, size in self.tapes:
+            n = int(n_steps) if rows == "n_steps" else int(rows)
+            item = np.dtype(self.float_dtype if dtype == "bool" else dtype).itemsize  # masks: float-wide lanes
+            total += n * size * self.lanes * item
+        return total
 
     @staticmethod
     def _out_shape(port, C: int, n_steps: int) -> tuple[int, ...]:
@@ -110,7 +122,7 @@ def lanes_for(dtype) -> int:
 def generate(fn, lane_examples, shared_examples, dtype):
     """Trace ``fn(*lane, *shared)`` for one candidate and lower it.
 
-    Returns ``(group_source, inputs, outputs, out_tree)``.
+    Returns ``(group_source, inputs, outputs, out_tree, tapes)``.
     """
     with _kernel_trace():
         closed, out_shape = jax.make_jaxpr(fn, return_shape=True)(*lane_examples, *shared_examples)
@@ -125,16 +137,16 @@ def generate(fn, lane_examples, shared_examples, dtype):
         ports.append(codegen.Port(tuple(np.shape(x)), str(jnp.asarray(x).dtype), True))
     for x in shared_examples:
         ports.append(codegen.Port(tuple(np.shape(x)), str(jnp.asarray(x).dtype), False))
-    src, outputs, n_runtime = codegen.lower_function(closed, ports, jnp.dtype(dtype).name)
+    src, outputs, n_runtime, tapes = codegen.lower_function(closed, ports, jnp.dtype(dtype).name)
     if n_runtime < 1:
         raise codegen.UnsupportedPrimitive("no step loop of the runtime length (codegen.RUNTIME_LENGTH) was found")
     out_tree = jax.tree_util.tree_structure(out_shape)
-    return src, ports, outputs, out_tree
+    return src, ports, outputs, out_tree, tapes
 
 
 def make_kernel(fn, lane_examples, shared_examples, dtype) -> Kernel:
     """Generate, build (cached) and register the kernel of ``fn``."""
-    src, ins, outs, tree = generate(fn, lane_examples, shared_examples, dtype)
+    src, ins, outs, tree, tapes = generate(fn, lane_examples, shared_examples, dtype)
     lanes = lanes_for(dtype)
     bits = 8 * jnp.dtype(dtype).itemsize
     t0 = time.perf_counter()
@@ -149,7 +161,8 @@ def make_kernel(fn, lane_examples, shared_examples, dtype) -> Kernel:
     seconds = time.perf_counter() - t0
     target = _register(str(lib))
     return Kernel(target=target, library=str(lib), lanes=lanes, inputs=tuple(ins), outputs=tuple(outs),
-                  out_tree=tree, source=source, build_seconds=seconds)
+                  out_tree=tree, source=source, build_seconds=seconds, tapes=tuple(tapes),
+                  float_dtype=jnp.dtype(dtype).name)
 
 
 @functools.lru_cache(maxsize=64)

@@ -8,6 +8,9 @@
 #include <cstdint>
 #include <cstring>
 #include <vector>
+#if defined(__x86_64__)
+#include <immintrin.h>
+#endif
 
 #ifndef SNAKEJAX_LANES
 #error "SNAKEJAX_LANES must be defined"
@@ -45,15 +48,70 @@ static inline V splat(S s) {
   return v;
 }
 
-// Whether any bit of a vector is set (OR of its 64-bit words: one vptest, no memcmp call).
+// Whether any bit of a vector is set: one (v)ptest where the vector is a native register,
+// else the OR of its 64-bit words.
 template <class V>
 static inline bool any_bit(V m) {
   static_assert(sizeof(V) % 8 == 0, "vector of whole 64-bit words");
+#if defined(__x86_64__) && defined(__AVX512F__)
+  if constexpr (sizeof(V) == 64) {
+    __m512i x;
+    std::memcpy(&x, &m, 64);
+    return _mm512_test_epi64_mask(x, x) != 0;
+  }
+#endif
+#if defined(__x86_64__) && defined(__AVX__)
+  if constexpr (sizeof(V) == 32) {
+    __m256i x;
+    std::memcpy(&x, &m, 32);
+    return !_mm256_testz_si256(x, x);
+  }
+#endif
+#if defined(__x86_64__) && defined(__SSE4_1__)
+  if constexpr (sizeof(V) == 16) {
+    __m128i x;
+    std::memcpy(&x, &m, 16);
+    return !_mm_testz_si128(x, x);
+  }
+#endif
   uint64_t w[sizeof(V) / 8];
   std::memcpy(w, &m, sizeof m);
   uint64_t acc = 0;
   for (size_t i = 0; i < sizeof(V) / 8; ++i) acc |= w[i];
   return acc != 0;
+}
+
+// Square roots as one instruction where the vector is a native register (IEEE, correctly
+// rounded, as XLA's); else per lane.
+template <class V, class S>
+static inline V sqrt_lanes(V a, S (*one)(S)) {
+  V r;
+  for (int i = 0; i < W; ++i) r[i] = one(a[i]);
+  return r;
+}
+static inline float sqrt1f(float x) { return __builtin_sqrtf(x); }
+static inline double sqrt1(double x) { return __builtin_sqrt(x); }
+static inline vf32 vsqrt(vf32 a) {
+#if defined(__x86_64__) && defined(__AVX512F__) && SNAKEJAX_LANES == 16
+  return (vf32)_mm512_sqrt_ps((__m512)a);
+#elif defined(__x86_64__) && defined(__AVX__) && SNAKEJAX_LANES == 8
+  return (vf32)_mm256_sqrt_ps((__m256)a);
+#elif defined(__x86_64__) && SNAKEJAX_LANES == 4
+  return (vf32)_mm_sqrt_ps((__m128)a);
+#else
+  return sqrt_lanes(a, sqrt1f);
+#endif
+}
+static inline vf64 vsqrt(vf64 a) {
+#if defined(__x86_64__) && defined(__AVX512F__) && SNAKEJAX_LANES == 8
+  return (vf64)_mm512_sqrt_pd((__m512d)a);
+#elif defined(__x86_64__) && defined(__AVX__) && SNAKEJAX_LANES == 4
+  return (vf64)_mm256_sqrt_pd((__m256d)a);
+#elif defined(__x86_64__) && SNAKEJAX_LANES == 2
+  return (vf64)_mm_sqrt_pd((__m128d)a);
+#else
+  return sqrt_lanes(a, sqrt1);
+#endif
 }
 
 // Whether any lane of a mask is set (a branch some candidate of the group takes).
