@@ -216,10 +216,10 @@ def rollout_value_and_grad(
 
 KERNEL_CHECKPOINT: int | None = None
 """Block length of the value-and-gradient kernel's checkpointed backward pass, or None: no
-blocks, the forward pass keeps every step's start state (~280 values a step, streamed
-through memory: ~70 MB a thread over the original's 15-s horizon) and nothing is computed
-twice.  Measured (``experiments/benchmark.py``): blocks of 16-64 steps cost one more forward
-pass (5.9 forward passes in all); None costs 4.8."""
+blocks, the forward pass tapes every step's start state (~280 values a step, streamed
+through memory: 64 MiB a thread over the original's 15-s horizon) and nothing is computed
+twice.  Measured (``experiments/benchmark.py --quick``): blocks of 16-64 steps cost one more
+forward pass (5.4-5.9 forward passes in all); None costs 4.8-4.9."""
 
 KERNEL_REMAT_STEPS = True
 """The gradient kernel re-linearises each step instead of taping its residuals
