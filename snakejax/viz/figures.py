@@ -56,7 +56,7 @@ def control_functions(theta, layout: ControllerLayout, path=None):
         w = np.asarray(theta[k * layout.n_nodes : (k + 1) * layout.n_nodes])
         ax.plot(nodes, layout.amplitude * (w - 0.5), "o", ms=3, color=f"C{k}")
     ax.set_xlabel("time within the period (s)")
-    ax.set_ylabel("muscle torque")
+    ax.set_ylabel("muscle torque (mass·length²/s²)")
     ax.set_title(f"control functions (period {T:.3f} s)")
     ax.grid(alpha=0.3)
     ax.legend(fontsize=8)

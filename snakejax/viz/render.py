@@ -92,21 +92,24 @@ def gait_figure(system: System, states, path=None, n_snapshots: int = 6, title: 
         o = outl[k].copy()
         o[..., 1] += off
         _draw_worm(ax0, o, cmap(r / max(len(idx) - 1, 1)))
-        ax0.text(xlim[0] + 0.2, off + 0.2, f"t = {t[k]:.2f} s", fontsize=8)
         ax0.plot([xlim[0], xlim[1]], [off - 0.5 * system.spec.side] * 2, color="0.7", lw=0.5)
     ax0.set_xlim(*xlim)
     ax0.set_ylim(-1.0, (len(idx) - 1) * spacing + 2.5)
     ax0.set_aspect("equal")
     ax0.set_xlabel("x (length units)")
-    ax0.set_yticks([])
+    # Each row's time as its y tick label: outside the drawing, never on a worm.
+    offsets = [(len(idx) - 1 - r) * spacing for r in range(len(idx))]
+    ax0.set_yticks(offsets, [f"t = {t[k]:.2f} s" for k in idx], fontsize=8)
     ax0.set_title("side view, snapshots")
     top_view(ax2, system, states, com)
     ax1.plot(t, com[:, 0] - com[0, 0], color="C0")
     ax1.set_xlabel("time (s)")
-    ax1.set_ylabel("centre-of-mass advance along x")
+    ax1.set_ylabel("centre-of-mass advance along x (length units)")
     ax1.grid(alpha=0.3)
-    speed = (com[-1, 0] - com[0, 0]) / max(t[-1] - t[0], 1e-12)
-    ax1.set_title(f"advance (mean {speed:.3f} units/s)")
+    # Δx / Δt of the recorded frames: the score (advance along the ground's uphill direction
+    # over the measured cycles) is in the title, so the panel says what it computes.
+    dx = com[-1, 0] - com[0, 0]
+    ax1.set_title(f"Δx = {dx:.2f} length units in {t[-1] - t[0]:.1f} s")
     if title:
         fig.suptitle(title)
     fig.tight_layout()
@@ -141,8 +144,8 @@ def top_view(ax, system: System, states, com=None):
     ax.plot(px[:, 0], py[:, 0], "o-", color="0.5", ms=3, lw=1, label="body at start")
     ax.plot(px[:, -1], py[:, -1], "o-", color="C0", ms=3, lw=1, label="body at end")
     ax.set_aspect("equal")
-    ax.set_xlabel("x")
-    ax.set_ylabel("y")
+    ax.set_xlabel("x (length units)")
+    ax.set_ylabel("y (length units)")
     ax.set_title("top view")
     ax.legend(loc="upper left", fontsize=7)
     return ax
