@@ -118,6 +118,15 @@ def test_bad_input_raises_value_error():
         evaluate(theta, config=SHORT, engine="vmap")
     with pytest.raises(ValueError, match="no candidates"):
         evaluate(np.zeros((0, 28)), config=SHORT)
+    # validate=False skips the box, not the physics: an infinite period or a NaN weight is refused.
+    with pytest.raises(ValueError, match="period .*not finite: inf"):
+        evaluate(np.append(theta[:-1], np.inf), config=SHORT, validate=False)
+    with pytest.raises(ValueError, match="not finite: nan"):
+        evaluate(np.concatenate([[np.nan], theta[1:]]), config=SHORT, validate=False)
+    with pytest.raises(ValueError, match="period .*must be positive, got -1.0"):
+        evaluate(np.append(theta[:-1], -1.0), config=SHORT, validate=False)
+    wide = evaluate(np.concatenate([[1.5], theta[1:]]), config=SHORT, validate=False)  # out of the box: allowed
+    assert np.isfinite(float(wide.time))
 
 
 @pytest.mark.parametrize("chunk", [64, pytest.param(16, marks=pytest.mark.slow)])

@@ -361,7 +361,9 @@ def evaluate(
         n_steps: simulated steps (default :func:`~snakejax.task.objective.horizon_steps`).
         chunk_size: candidates per compiled call (default :func:`default_chunk`); results
             depend neither on B nor on the chunk size.
-        validate: check ``params`` against the layout's bounds (raise ``ValueError``).
+        validate: check ``params`` against the layout's bounds (raise ``ValueError``).  Off,
+            the bounds are not checked, but a non-finite parameter or a period that is not
+            positive is still refused (it would score a meaningless rollout as valid).
         engine: ``"auto"`` (default), ``"kernel"`` or ``"jax"`` (:data:`ENGINES`).  The
             kernel runs all B candidates in one call (``chunk_size`` is then unused); each
             engine's bits depend neither on B nor on a candidate's position, but the two
@@ -380,7 +382,7 @@ def evaluate(
     spec, config, layout, f, dt, contact, n_steps, chunk_size = _prepare(
         spec, config, layout, dtype, dt, slope, friction, contact, n_steps, chunk_size, batch=batch
     )
-    theta = layout.validate(params) if validate else np.asarray(params)
+    theta = layout.validate(params) if validate else _physical(layout, params)
     single = theta.ndim == 1
     theta = np.atleast_2d(theta)
     if theta.ndim != 2 or theta.shape[1] != layout.n_params:
@@ -412,6 +414,23 @@ def evaluate(
     if K > 1:
         out = jax.tree_util.tree_map(lambda x: jnp.reshape(x, (n_cand, K)), out)
     return jax.tree_util.tree_map(lambda x: x[0], out) if single else out
+
+
+def _physical(layout, params) -> np.ndarray:
+    """``params`` as numpy, refusing what no rollout can score (``validate=False`` skips only
+    the box): a non-finite entry, or a period that is not positive."""
+    theta = np.asarray(params)
+    if theta.ndim in (1, 2) and theta.shape[-1] == layout.n_params and np.issubdtype(theta.dtype, np.number):
+        flat = theta.reshape(-1, layout.n_params)
+        bad = ~np.isfinite(flat)
+        if bad.any():
+            b, i = np.argwhere(bad)[0]
+            raise ValueError(f"controller parameter {layout.names()[i]} (candidate {b}) is not finite: {float(flat[b, i])}")
+        period = flat[:, layout.period_index]
+        if np.any(period <= 0):
+            b = int(np.argmax(period <= 0))
+            raise ValueError(f"controller period (candidate {b}) must be positive, got {float(period[b])}")
+    return theta
 
 
 def as_records(outcome: Outcome) -> list[dict]:
