@@ -150,3 +150,13 @@ def test_implausible_slope_is_refused_naming_slope_and_friction(tmp_path, capsys
     line = _one_error(capsys, ["train", *TINY, "--slopes", "0,0.6", "--friction", "0.5", "--out", str(out)], "train")
     assert "--slopes 0.6" in line and "--friction 0.5" in line
     assert not out.exists()  # refused before any work
+
+
+@pytest.mark.parametrize("flag,value", [("--dt", "-1"), ("--population", "0"), ("--cycles", "0"),
+                                        ("--replica-noise", "-1"), ("--cooling", "2")])
+def test_config_errors_name_the_flag_typed(flag, value, tmp_path, capsys):
+    """A value the config (or the annealing schedule) refuses is reported under its flag, before any output."""
+    out = tmp_path / "run"
+    line = _one_error(capsys, ["train", flag, value, "--out", str(out)], "train")
+    assert line.startswith(f"snakejax train: error: {flag} ") and value.lstrip("-") in line, line
+    assert "Config." not in line and not out.exists()

@@ -100,6 +100,8 @@ def run(args) -> int:
                         iterations=args.iterations if args.resume else None)
     except KeyboardInterrupt:
         raise KeyboardInterrupt(f"continue with: snakejax train --resume {out}") from None
+    except ValueError as e:  # e.g. the annealing schedule's own checks, made when the run starts
+        raise ValueError(_as_flag(str(e))) from None
     if args.json:
         print(json.dumps({k: v for k, v in summary.items() if k != "config"}))
         return 0
@@ -150,6 +152,32 @@ def _new_config(args):
     kind = terrain_kind(args)
     from ..train import TrainConfig
 
+    try:
+        return _config(TrainConfig, args, kind, slopes)
+    except ValueError as e:  # name the flag the user typed, not the config field
+        raise ValueError(_as_flag(str(e))) from None
+
+
+# TrainConfig field -> the flag that sets it (where the two differ only by spelling, the
+# flag is "--" + the field with dashes).
+_FIELD_FLAG = {"heading_deg": "--heading", "n_cycles": "--cycles", "extra_slopes": "--slopes"}
+
+
+def _as_flag(message: str) -> str:
+    """Rewrite a message that starts with a TrainConfig field name to start with its flag."""
+    import dataclasses
+
+    from ..train import TrainConfig
+
+    for f in sorted((f.name for f in dataclasses.fields(TrainConfig)), key=len, reverse=True):
+        for prefix in (f"TrainConfig.{f} ", f"AnnealConfig.{f} ", f"{f} "):
+            if message.startswith(prefix):
+                flag = _FIELD_FLAG.get(f, "--" + f.replace("_", "-"))
+                return flag + " " + message[len(prefix):]
+    return message
+
+
+def _config(TrainConfig, args, kind, slopes):
     return TrainConfig(
         terrain="flat" if kind == "slope" else kind,
         bump_height=args.bump_height,
