@@ -285,7 +285,7 @@ def _line(r, what):
 
 def main(argv=None):
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("--quick", action="store_true", help="batch 4096 float32 + gradient ratio + MuJoCo 2 threads")
+    p.add_argument("--quick", action="store_true", help="batch 4096: the JAX engine in float32, the kernel in float32 and float64, gradient ratios, MuJoCo 2 threads")
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.add_argument("--out", default="results/benchmark")
     p.add_argument("--label", default="", help="stored in every record (e.g. before / after a change)")
@@ -338,7 +338,7 @@ def main(argv=None):
 
         if kbuild.enabled() and kbuild.compiler():
             kb = [4096] if args.quick else sorted({1024, 4096} | set(batches) - {16384})
-            for dtype in dtypes if args.quick else [jnp.float32, jnp.float64]:
+            for dtype in [jnp.float32, jnp.float64]:  # both in every mode: the kernel's f64 build is quick
                 for b in kb:
                     for threads in (1, 2):
                         results.append(kernel_rollout(b, dtype, n_steps * 10, dt, threads))
