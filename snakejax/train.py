@@ -515,16 +515,18 @@ def lock_run_folder(out):
         os.close(fd)  # releases the lock
 
 
-def check_run_folder(out) -> pathlib.Path:
-    """``out`` must be a run folder: an existing folder holding ``config.json``."""
-    out = pathlib.Path(out)
-    if not out.exists():
-        raise FileNotFoundError(f"run folder {out} does not exist")
-    if not out.is_dir():
-        raise NotADirectoryError(f"{out} is not a run folder (it is a file)")
-    if not (out / "config.json").is_file():
-        raise FileNotFoundError(f"{out} is not a run folder (it holds no config.json)")
-    return out
+def check_run_folder(out, flag: str | None = None) -> pathlib.Path:
+    """``out`` must be a run folder: an existing folder holding ``config.json``.  Errors name
+    ``flag`` and the value as typed where one is given (the CLI's ``--resume``)."""
+    path = pathlib.Path(out)
+    what = f"{flag} {out}" if flag else str(out)
+    if not path.exists():
+        raise FileNotFoundError(f"{what}: run folder does not exist")
+    if not path.is_dir():
+        raise NotADirectoryError(f"{what}: is not a run folder (it is a file)")
+    if not (path / "config.json").is_file():
+        raise FileNotFoundError(f"{what}: is not a run folder (it holds no config.json)")
+    return path
 
 
 # -- the run -----------------------------------------------------------------------------

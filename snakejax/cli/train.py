@@ -212,7 +212,9 @@ def _config(TrainConfig, args, kind, slopes):
 def _resume_config(args):
     """The run folder of a ``--resume`` (and None: the run's config.json is the config);
     ``ValueError`` naming the first typed flag that differs from the run's ``config.json``."""
-    run_dir = check_run_folder(args.resume)
+    from ..train import check_run_folder
+
+    run_dir = check_run_folder(args.resume, "--resume")
     if args.out is not None and pathlib.Path(args.out).resolve() != run_dir.resolve():
         raise ValueError(f"--out {args.out}: a resumed run stays in its folder (--resume {args.resume}); drop --out")
     try:
@@ -258,18 +260,6 @@ def _show(v) -> str:
     if isinstance(v, (list, tuple)):
         return ",".join(plain(x) for x in v)
     return plain(v)
-
-
-def check_run_folder(value, flag: str = "--resume") -> pathlib.Path:
-    """``value`` must be a run folder (a folder holding config.json)."""
-    path = pathlib.Path(value)
-    if not path.exists():
-        raise FileNotFoundError(f"{flag} {value}: run folder does not exist")
-    if not path.is_dir():
-        raise NotADirectoryError(f"{flag} {value}: is not a run folder (it is a file)")
-    if not (path / "config.json").is_file():
-        raise FileNotFoundError(f"{flag} {value}: is not a run folder (it holds no config.json)")
-    return path
 
 
 def _enable_x64(dtype) -> None:

@@ -227,27 +227,43 @@ def _ground_avals(terrain, contact, f):
     return (ttree, ctree, tuple((tuple(x.shape), x.dtype.name) for x in tl + cl)), tl + cl
 
 
-def _kernel_for(engine, spec, layout, config, f, terrain, contact, record_every=None):
-    """(kernel, shared inputs), or None to use the JAX engine."""
-    from ..kernel import build, codegen
+def kernel_wanted(engine) -> bool:
+    """Whether ``engine`` (one of :data:`ENGINES`) asks for the kernel and it is enabled;
+    ``engine="kernel"`` with the kernel disabled raises ``KernelUnavailable``."""
+    from ..kernel import build
 
     if engine not in ENGINES:
         raise ValueError(f"engine must be one of {ENGINES}, got {engine!r}")
     if engine == "jax":
-        return None
+        return False
     if not build.enabled():
         if engine == "kernel":
             raise build.KernelUnavailable("the kernel is disabled (SNAKEJAX_KERNEL=0)")
-        return None
-    avals, leaves = _ground_avals(terrain, contact, f)
+        return False
+    return True
+
+
+def kernel_or_fallback(engine, make):
+    """``make()``, or None with one warning where the kernel cannot be built (``engine="auto"``);
+    ``engine="kernel"`` re-raises."""
+    from ..kernel import build, codegen
+
     try:
-        kern = kernel_evaluator(spec, layout, config, f.name, avals, record_every)
+        return make()
     except (build.KernelUnavailable, codegen.UnsupportedPrimitive) as e:
         if engine == "kernel":
             raise
         build.warn_fallback(str(e).splitlines()[0] if str(e) else type(e).__name__)
         return None
-    return kern, leaves
+
+
+def _kernel_for(engine, spec, layout, config, f, terrain, contact, record_every=None):
+    """(kernel, shared inputs), or None to use the JAX engine."""
+    if not kernel_wanted(engine):
+        return None
+    avals, leaves = _ground_avals(terrain, contact, f)
+    kern = kernel_or_fallback(engine, lambda: kernel_evaluator(spec, layout, config, f.name, avals, record_every))
+    return None if kern is None else (kern, leaves)
 
 
 def _check_dtype(dtype):

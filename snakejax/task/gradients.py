@@ -299,16 +299,9 @@ def system_kernels(system: System, dt: float, n_steps: int, layout: ControllerLa
     (e.g. a damping changed by hand: the kernel bakes the spec's own leaves in).
     ``engine="kernel"`` raises instead of falling back.
     """
-    from ..kernel import build, codegen
-    from .evaluate import ENGINES, ground_system
+    from .evaluate import ground_system, kernel_or_fallback, kernel_wanted
 
-    if engine not in ENGINES:
-        raise ValueError(f"engine must be one of {ENGINES}, got {engine!r}")
-    if engine == "jax":
-        return None
-    if not build.enabled():
-        if engine == "kernel":
-            raise build.KernelUnavailable("the kernel is disabled (SNAKEJAX_KERNEL=0)")
+    if not kernel_wanted(engine):
         return None
     layout = ControllerLayout(n_muscles=system.spec.n_muscles) if layout is None else layout
     config = ObjectiveConfig() if config is None else config
@@ -321,14 +314,8 @@ def system_kernels(system: System, dt: float, n_steps: int, layout: ControllerLa
             raise ValueError("the kernel runs only the plain system of a spec, contact and terrain "
                              "(snakejax.task.evaluate.ground_system); this one has other leaves")
         return None
-    try:
-        return kernel_pair(system.spec, layout, config, system.dtype, system.terrain, system.contact, dt, n_steps,
-                           target=target)
-    except (build.KernelUnavailable, codegen.UnsupportedPrimitive) as e:
-        if engine == "kernel":
-            raise
-        build.warn_fallback(str(e).splitlines()[0] if str(e) else type(e).__name__)
-        return None
+    return kernel_or_fallback(engine, lambda: kernel_pair(system.spec, layout, config, system.dtype, system.terrain,
+                                                          system.contact, dt, n_steps, target=target))
 
 
 def kernel_objective(
