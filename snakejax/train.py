@@ -104,11 +104,12 @@ def _defaults(cls) -> dict:
 
 _ANNEAL = _defaults(anneal.AnnealConfig)
 _CONTACT = _defaults(ContactParams)
-STRATEGIES = anneal.STRATEGIES
+STRATEGIES = anneal.ALL_STRATEGIES
 CHECKPOINT_VERSION = 1
 HISTORY_FIELDS = (
     "iteration",
     "best_speed",
+    "best_se",
     "population_mean",
     "population_std",
     "valid_fraction",
@@ -132,8 +133,15 @@ class TrainConfig:
     :data:`~snakejax.physics.simulate.DEFAULT_DT`.  :meth:`objective` and
     :meth:`anneal_config` build the nested configurations the search runs with.
 
-    The default budget (64 candidates × 15 iterations) finishes in a few minutes on 2 cores;
-    the original ran 105 candidates × 100 iterations.
+    The default objective is the *expected* speed: every candidate is scored as the mean of
+    ``replicas`` = 4 copies, its own parameters and three nudged by ``replica_noise`` of each
+    box side, the nudges common to all candidates of an iteration (``common_nudges``), so they
+    are compared on the same noise; ``replicas=1`` is the original's nominal search.  At the
+    end the best is re-scored on ``rescore`` fresh nudged copies the search never saw (the
+    expected speed ``summary.json`` reports, free of the winner's curse).
+
+    The default budget (64 candidates × 15 iterations × 4 copies) finishes in a few minutes on
+    2 cores; the original ran 105 candidates × 100 iterations, one rollout each.
     """
 
     strategy: str = "restart"
@@ -143,8 +151,10 @@ class TrainConfig:
     slope: float = 0.0
     extra_slopes: tuple[float, ...] = ()
     aggregate: str = "mean"
-    replicas: int = 1
+    replicas: int = 4
     replica_noise: float = 1e-4
+    common_nudges: bool = True
+    rescore: int = 16
     friction: float = _CONTACT["friction"]
     dt: float = DEFAULT_DT
     n_nodes: int = DEFAULT_N_NODES
@@ -153,6 +163,7 @@ class TrainConfig:
     neighbour_scale: float = _ANNEAL["neighbour_scale"]
     temperature0: float = _ANNEAL["temperature0"]
     temperature_cooling: float = _ANNEAL["temperature_cooling"]
+    sigma0: float = _ANNEAL["sigma0"]
     march_time: float = GaitConfig.march_time
     max_pause: float = GaitConfig.max_pause
     n_cycles: int = ObjectiveConfig.n_cycles
@@ -178,11 +189,15 @@ class TrainConfig:
             raise ValueError(f"extra_slopes must be a sequence of numbers, got {_plain(extra)}")
         object.__setattr__(self, "extra_slopes", tuple(_scalar("extra_slopes", "float", s) for s in extra))
         if self.strategy not in STRATEGIES:
-            raise ValueError(f"strategy must be one of {sorted(STRATEGIES)}, got {self.strategy!r}")
+            raise ValueError(f"strategy must be one of {list(STRATEGIES)}, got {self.strategy!r}")
         for name in ("population", "iterations", "n_nodes", "n_cycles", "replicas", "terrains"):
             v = getattr(self, name)
             if v < 1:
                 raise ValueError(f"{name} must be a positive integer, got {v}")
+        if self.rescore < 0:
+            raise ValueError(f"rescore must be an integer >= 0, got {self.rescore}")
+        if self.strategy in anneal.EVOLUTION_STRATEGIES and self.population < 4:
+            raise ValueError(f"population must be at least 4 for strategy {self.strategy!r}, got {self.population}")
         if self.seed < 0:
             raise ValueError(f"seed must be a non-negative integer, got {self.seed}")
         if not (np.isfinite(self.dt) and self.dt > 0):
@@ -246,15 +261,18 @@ class TrainConfig:
             neighbour_scale=self.neighbour_scale,
             temperature0=self.temperature0,
             temperature_cooling=self.temperature_cooling,
+            sigma0=self.sigma0,
         )
 
     def digest(self) -> str:
         """The settings' fingerprint a checkpoint carries: every field but ``iterations`` (a
-        run may be extended; no draw or schedule depends on the total)."""
-        return self._digest(exclude=("iterations",))
+        run may be extended; no draw or schedule depends on the total) and ``rescore`` (the
+        final re-score does not touch the search)."""
+        return self._digest(exclude=("iterations", "rescore"))
 
-    def _digest(self, exclude=()) -> str:
-        # Fields added after a run folder was written do not change its digest at their defaults.
+    def _digest(self, exclude=("rescore",)) -> str:
+        # Fields added after a run folder was written do not change its digest at the value
+        # those runs had.
         d = {k: v for k, v in dataclasses.asdict(self).items()
              if k not in exclude and not (k in _LATER_FIELDS and v == _LATER_FIELDS[k])}
         return hashlib.sha256(json.dumps(d, sort_keys=True).encode()).hexdigest()[:16]
@@ -278,6 +296,8 @@ class TrainConfig:
             raise ValueError(f"{path}: not a snakejax TrainConfig (unknown fields {sorted(set(d) - known)})")
         if isinstance(d.get("extra_slopes"), list):
             d["extra_slopes"] = tuple(d["extra_slopes"])
+        for k, legacy in _LATER_FIELDS.items():  # a run written before the field existed
+            d.setdefault(k, legacy)
         try:
             return cls(**d)
         except ValueError as e:
@@ -288,9 +308,14 @@ class TrainConfig:
         _write_atomic(path, (json.dumps(dataclasses.asdict(self), indent=2) + "\n").encode())
 
 
-_LATER_FIELDS = {f.name: f.default for f in dataclasses.fields(TrainConfig)
-                 if f.name in ("terrain", "bump_height", "bump_width", "bump_density", "terrains", "terrain_seed",
-                               "joints", "steer", "heading_deg", "heading_penalty")}
+_LATER_FIELDS = {
+    **{f.name: f.default for f in dataclasses.fields(TrainConfig)
+       if f.name in ("terrain", "bump_height", "bump_width", "bump_density", "terrains", "terrain_seed",
+                     "joints", "steer", "heading_deg", "heading_penalty", "sigma0")},
+    "common_nudges": False,  # runs before it nudged every candidate independently
+}
+"""Fields added after run folders were first written → the value those runs had (``config.json``
+without the field loads with it, and the digest leaves it out at that value)."""
 
 
 class Trainer:
@@ -305,13 +330,15 @@ class Trainer:
         self.n_steps = horizon_steps(self.objective, config.dt)
         lo, hi = self.layout.bounds()
         f = jnp.dtype(config.dtype)
-        self.strategy = anneal.make_strategy(config.strategy, jnp.asarray(lo, f), jnp.asarray(hi, f))
+        self.strategy = anneal.make_strategy(config.strategy, jnp.asarray(lo, f), jnp.asarray(hi, f),
+                                             population=config.population)
         self.acfg = jax.tree_util.tree_map(
             lambda x: x.astype(f) if eqx_is_float(x) else x, config.anneal_config()
         )
         self.key = jax.random.PRNGKey(config.seed)
         self._ask = jax.jit(lambda k, st: self.strategy.ask(k, st, self.acfg))
         self._tell = jax.jit(lambda k, st, pop, s, v: self.strategy.tell(k, st, pop, s, v, self.acfg))
+        self.best_se = float("nan")  # standard error of the best-so-far's score (host side)
 
     @property
     def steps_per_candidate(self) -> int:
@@ -322,25 +349,45 @@ class Trainer:
         return self.strategy.init(anneal.init_key(self.key), self.acfg)
 
     def evaluate(self, population: np.ndarray, iteration: int = 0):
-        """Score (K, P) candidates on every slope; returns (scores (K,), valid (K,)).
+        """Score (K, P) candidates; returns (scores (K,), valid (K,)).  See :meth:`score`."""
+        mean, valid, _ = self.score(population, iteration)
+        return mean, valid
 
-        With several slopes the score is their mean (or min, ``aggregate="min"``: the worst
-        case) and a candidate is valid only if it is valid on every slope.  With
-        ``replicas = R > 1`` every candidate is also scored R times with its parameters
-        nudged by ``replica_noise`` (Gaussian, relative to each box side; the nudges are
-        drawn from (seed, iteration), so resumes repeat them) and the R scores are averaged:
-        an estimate of the *expected* speed under the rollouts' chaos, which a single
-        chaotic rollout overstates for the lucky candidates a search selects.  With
-        ``terrains = K > 1`` (bumps) every copy is scored on K seeded fields and averaged
-        (domain randomisation), valid only if valid on all.
+    def score(self, population: np.ndarray, iteration: int = 0):
+        """Score (K, P) candidates on every slope; returns (mean (K,), valid (K,), se (K,)).
+
+        With several slopes a copy's score is their mean (or min, ``aggregate="min"``: the
+        worst case) and it is valid only if valid on every slope.  With ``replicas = R > 1``
+        every candidate is scored as the mean of R copies: itself and R − 1 copies whose
+        parameters are nudged by ``replica_noise`` (Gaussian, relative to each box side, drawn
+        from (seed, iteration), so resumes repeat them; with ``common_nudges`` the same R − 1
+        nudges for every candidate, so candidates are compared on common noise): an estimate
+        of the *expected* speed under the rollouts' chaos, which one chaotic rollout overstates
+        for the lucky candidates a search selects.  ``se`` is that mean's standard error
+        (std over the copies / √R; NaN for R = 1).  With ``terrains = K > 1`` (bumps) every
+        copy is scored on K seeded fields and averaged (domain randomisation), valid only if
+        valid on all.
         """
         theta = np.clip(np.asarray(population, np.float64), *self.layout.bounds())
         K, R = theta.shape[0], self.config.replicas
         if R > 1:
-            lo, hi = self.layout.bounds()
             rng = np.random.default_rng([self.config.seed, int(iteration), 0x5EED])
-            noise = self.config.replica_noise * (hi - lo) * rng.standard_normal((R - 1, K, theta.shape[1]))
-            theta = np.concatenate([theta, np.clip(theta[None] + noise, lo, hi).reshape(-1, theta.shape[1])])
+            shape = (R - 1, 1 if self.config.common_nudges else K, theta.shape[1])
+            theta = np.concatenate([theta, self.nudged(theta, rng.standard_normal(shape)).reshape(-1, theta.shape[1])])
+        agg, ok = self.score_copies(theta)
+        agg, ok = agg.reshape(R, K), ok.reshape(R, K)
+        se = agg.std(0, ddof=1) / math.sqrt(R) if R > 1 else np.full(K, np.nan)
+        return agg.mean(0), ok.all(0), se
+
+    def nudged(self, theta: np.ndarray, z: np.ndarray) -> np.ndarray:
+        """``theta`` (K, P) nudged by standard normals ``z`` (..., K or 1, P): ``replica_noise``
+        of each box side, clipped to the box."""
+        lo, hi = self.layout.bounds()
+        return np.clip(theta[None] + self.config.replica_noise * (hi - lo) * z, lo, hi)
+
+    def score_copies(self, theta: np.ndarray):
+        """One score per row of ``theta`` (n, P): aggregated over the slopes and the terrains;
+        returns (scores (n,), valid (n,))."""
         scores, valid = [], []
         for slope in self.config.slopes:
             out = evaluate(
@@ -356,27 +403,50 @@ class Trainer:
                 n_steps=self.n_steps,
             )
             sc, ok = np.asarray(out.score, np.float64), np.asarray(out.valid)
-            if self.config.terrains > 1:  # (R·K, n_terrains): mean over the fields
+            if self.config.terrains > 1:  # (n, n_terrains): mean over the fields
                 sc, ok = sc.mean(-1), ok.all(-1)
             scores.append(sc)
             valid.append(ok)
-        scores, valid = np.stack(scores), np.stack(valid)  # (n_slopes, R·K)
+        scores, valid = np.stack(scores), np.stack(valid)  # (n_slopes, n)
         agg = scores.mean(0) if self.config.aggregate == "mean" else scores.min(0)
-        agg, ok = agg.reshape(R, K), valid.all(0).reshape(R, K)
-        return agg.mean(0), ok.all(0)
+        return agg, valid.all(0)
+
+    def rescore(self, theta: np.ndarray) -> dict:
+        """The expected speed of one controller ``theta`` (P,), measured afresh: its nominal
+        score and the mean of ``config.rescore`` nudged copies drawn from a stream the search
+        never used (seed, ``0xF4E5``), so a winner selected on its training copies is not
+        flattered by them.  Blown-up or fallen copies count as invalid (score 0 when fallen,
+        as the objective scores them; blown-up copies are left out and counted)."""
+        theta = np.clip(np.asarray(theta, np.float64), *self.layout.bounds())[None]
+        n = self.config.rescore
+        rng = np.random.default_rng([self.config.seed, 0xF4E5])
+        copies = self.nudged(theta, rng.standard_normal((n, 1, theta.shape[1]))).reshape(n, -1) if n else theta[:0]
+        sc, ok = self.score_copies(np.concatenate([theta, copies]))
+        nominal, sc, ok = float(sc[0]), sc[1:], ok[1:]
+        good = sc[ok]
+        out = dict(nominal=nominal, copies=n, valid_copies=int(ok.sum()), noise=self.config.replica_noise)
+        if good.size:
+            std = float(good.std(ddof=1)) if good.size > 1 else float("nan")
+            out.update(mean=float(good.mean()), std=std, se=std / math.sqrt(good.size))
+        else:
+            out.update(mean=float("nan"), std=float("nan"), se=float("nan"))
+        return out
 
     def iterate(self, state: anneal.AnnealState):
         """One iteration: returns (new state, history row without wall time)."""
         k_ask, k_tell = anneal.iteration_keys(self.key, state.iteration)
         pop = self._ask(k_ask, state)
-        agg, valid = self.evaluate(np.asarray(pop), int(state.iteration))
+        agg, valid, se = self.score(np.asarray(pop), int(state.iteration))
         scores = np.where(valid, agg, np.nan)
         f = pop.dtype
         new = self._tell(k_tell, state, pop, jnp.asarray(scores, f), jnp.asarray(valid))
         ok = np.isfinite(scores)
+        if float(new.best_score) != float(state.best_score) and ok.any():  # a new best: this iteration's argmax
+            self.best_se = float(se[int(np.nanargmax(np.where(ok, scores, -np.inf)))])
         row = dict(
             iteration=int(new.iteration),
             best_speed=float(new.best_score),
+            best_se=self.best_se,
             population_mean=float(np.mean(scores[ok])) if ok.any() else float("nan"),
             population_std=float(np.std(scores[ok])) if ok.any() else float("nan"),
             valid_fraction=float(ok.mean()),
@@ -395,8 +465,14 @@ def eqx_is_float(x) -> bool:
 # -- checkpoints -------------------------------------------------------------------------
 
 
+_STATE_FIELDS = tuple(k for k in anneal.AnnealState.__dataclass_fields__ if k != "extra")
+_LATER_HISTORY = ("best_se",)
+
+
 def save_checkpoint(path: pathlib.Path, config: TrainConfig, state: anneal.AnnealState, history: list[dict]):
-    arrays = {f"state_{k}": np.asarray(getattr(state, k)) for k in anneal.AnnealState.__dataclass_fields__}
+    arrays = {f"state_{k}": np.asarray(getattr(state, k)) for k in _STATE_FIELDS}
+    for i, leaf in enumerate(jax.tree_util.tree_leaves(state.extra)):  # a strategy's own state
+        arrays[f"state_extra_{i}"] = np.asarray(leaf)
     for k in HISTORY_FIELDS:
         arrays[f"history_{k}"] = np.asarray([row[k] for row in history], dtype=np.float64)
     arrays["version"] = np.asarray(CHECKPOINT_VERSION)
@@ -418,19 +494,28 @@ def load_checkpoint(path: pathlib.Path, config: TrainConfig, template: anneal.An
     if str(data.get("digest")) not in config.digests():
         raise ValueError(f"{path}: checkpoint does not match this run's config.json (different settings)")
     fields = {}
-    for k in anneal.AnnealState.__dataclass_fields__:
+    for k in _STATE_FIELDS:
         ref = getattr(template, k)
         arr = data.get(f"state_{k}")
         if arr is None or arr.shape != ref.shape:
             raise ValueError(f"{path}: checkpoint field {k} missing or of wrong shape")
         fields[k] = jnp.asarray(arr, ref.dtype)
-    state = anneal.AnnealState(**fields)
+    refs, treedef = jax.tree_util.tree_flatten(template.extra)
+    leaves = []
+    for i, ref in enumerate(refs):
+        arr = data.get(f"state_extra_{i}")
+        if arr is None or arr.shape != np.shape(ref):
+            raise ValueError(f"{path}: checkpoint strategy state {i} missing or of wrong shape")
+        leaves.append(jnp.asarray(arr, jnp.asarray(ref).dtype))
+    state = anneal.AnnealState(**fields, extra=jax.tree_util.tree_unflatten(treedef, leaves))
     n = int(state.iteration)
     history = []
     for i in range(n):
         row = {}
         for k in HISTORY_FIELDS:
             col = data.get(f"history_{k}")
+            if col is None and k in _LATER_HISTORY:  # a checkpoint written before the column
+                col = np.full(n, np.nan)
             if col is None or col.shape != (n,):
                 raise ValueError(f"{path}: checkpoint history column {k} missing or inconsistent")
             v = float(col[i])
@@ -542,6 +627,11 @@ def _clock(seconds: float) -> str:
     return f"{h}:{m:02d}:{sec:02d}" if h else f"{m}:{sec:02d}"
 
 
+def _se(se) -> str:
+    """`` ± 0.012`` for a finite standard error, else nothing."""
+    return f" ± {se:.3f}" if se is not None and math.isfinite(se) else ""
+
+
 class _Progress:
     """What a person watching ``snakejax train`` reads on stderr: the compile, one line an
     iteration (best, speed, elapsed, ETA), the figures.  The ETA leaves out the first
@@ -570,7 +660,7 @@ class _Progress:
         steady = self.times[1:] or self.times
         eta = (self.total - i) * sum(steady) / len(steady)
         msg = (
-            f"[{bar}] iter {i}/{self.total}  best {row['best_speed']:.4f} units/s  "
+            f"[{bar}] iter {i}/{self.total}  best {row['best_speed']:.4f}{_se(row.get('best_se'))} units/s  "
             f"{population / max(elapsed, 1e-9):.1f} evals/s  elapsed {_clock(time.perf_counter() - self.start)}  "
             f"ETA {_clock(eta)}"
         )
@@ -633,6 +723,8 @@ def _train(config, out: pathlib.Path, resume: bool, progress: bool, figures: boo
     history: list[dict] = []
     if resume and ckpt.exists():
         state, history = load_checkpoint(ckpt, saved, state)
+        if history:
+            trainer.best_se = history[-1]["best_se"]
     done = int(state.iteration)
     target = saved.iterations if iterations is None else iterations
     if target < done:
@@ -663,6 +755,10 @@ def _train(config, out: pathlib.Path, resume: bool, progress: bool, figures: boo
     written.append("history.csv")
     best = np.asarray(state.best_params, np.float64)
     best = np.clip(best, *trainer.layout.bounds())
+    expected = None
+    if config.rescore:
+        bar.say(f"re-scoring the best on {config.rescore} fresh nudged copies...")
+        expected = trainer.rescore(best)
     controller = controller_to_dict(best, trainer.layout, trainer.spec, name=f"train-seed{config.seed}")
     _write_atomic(out / "best_controller.json", (json.dumps(controller, indent=2) + "\n").encode())
     written.append("best_controller.json")
@@ -678,6 +774,9 @@ def _train(config, out: pathlib.Path, resume: bool, progress: bool, figures: boo
     summary = dict(
         run_dir=str(out),
         best_speed=float(state.best_score),
+        best_se=trainer.best_se,
+        objective="expected" if config.replicas > 1 else "nominal",
+        expected=expected,
         best_body_lengths_per_s=float(state.best_score) / trainer.spec.length,
         best_controller=str(out / "best_controller.json"),
         iterations=int(state.iteration),

@@ -122,3 +122,29 @@ def test_tell_checks_the_scores_against_the_asked_population(cls):
         strat.tell(key, state, pop, scores, valid[:-1], cfg)
     with pytest.raises(ValueError, match=r"population must be the \(8, D\) candidates"):
         strat.tell(key, state, pop[:-1], scores[:-1], valid[:-1], cfg)
+
+
+@pytest.mark.parametrize("name", anneal.EVOLUTION_STRATEGIES)
+def test_evolution_strategies_find_the_sphere_optimum_inside_the_box(name):
+    """evosax CMA-ES / SNES behind the same ask/tell: proposals in the box, invalid candidates
+    never the best, convergence on a box-constrained quadratic, deterministic scans."""
+    pytest.importorskip("evosax")
+    strat = anneal.make_strategy(name, LO, HI, population=16)
+    cfg = anneal.AnnealConfig(population=16, sigma0=0.3)
+    run = jax.jit(lambda k: anneal.anneal_scan(strat, cfg, sphere, k, 80))
+    final, rec = run(jax.random.PRNGKey(1))
+    again, _ = run(jax.random.PRNGKey(1))
+    np.testing.assert_array_equal(final.best_params, again.best_params)
+    best = np.asarray(rec.best_score)
+    assert np.all(np.diff(best) >= 0) and best[-1] > -1e-3
+    np.testing.assert_allclose(final.best_params, TARGET, atol=0.03)
+    assert int(final.evaluations) == 80 * 16
+    state = strat.init(anneal.init_key(jax.random.PRNGKey(0)), cfg)
+    pop = strat.ask(jax.random.PRNGKey(2), state, cfg)
+    assert pop.shape == (16, D) and bool(jnp.all((pop >= LO) & (pop <= HI)))
+    with pytest.raises(ValueError, match="scores must have shape"):
+        strat.tell(jax.random.PRNGKey(3), state, pop, jnp.zeros(15), jnp.ones(16, bool), cfg)
+    with pytest.raises(ValueError, match="needs the population"):
+        anneal.make_strategy(name, LO, HI)
+    with pytest.raises(ValueError, match="sigma0"):
+        anneal.AnnealConfig(sigma0=0.0)

@@ -58,7 +58,7 @@ def test_help_defaults_equal_their_sources():
     from snakejax.model import terrain
     from snakejax.model.system import ContactParams
     from snakejax.physics.simulate import DEFAULT_DT
-    from snakejax.search.anneal import STRATEGIES
+    from snakejax.search.anneal import ALL_STRATEGIES
     from snakejax.task import evaluate
     from snakejax.train import AGGREGATES, TrainConfig
 
@@ -69,7 +69,7 @@ def test_help_defaults_equal_their_sources():
         terrain.BUMP_HEIGHT, terrain.BUMP_WIDTH, terrain.BUMP_DENSITY)
     assert defaults.TERRAIN_KINDS == terrain.TERRAIN_KINDS
     assert defaults.PRESETS == tuple(PRESETS)
-    assert defaults.STRATEGIES == tuple(sorted(STRATEGIES)) and defaults.AGGREGATES == AGGREGATES
+    assert defaults.STRATEGIES == ALL_STRATEGIES and defaults.AGGREGATES == AGGREGATES
 
 
 @pytest.mark.parametrize("command", ["train", "evaluate", "animate", "demo"])

@@ -45,6 +45,9 @@ def test_tiny_train_writes_every_artifact(tmp_path, capsys):
     command = listed[-1]
     assert command == f"snakejax evaluate {run / 'best_controller.json'} --nudges 16"
     assert "one draw of a chaotic objective" in printed.out
+    assert "expected speed (fresh re-score, 16/16 nudged copies)" in printed.out
+    assert out["objective"] == "expected" and out["expected"]["copies"] == 16
+    assert np.isfinite([out["expected"]["mean"], out["expected"]["se"], out["best_se"]]).all()
     assert pathlib.Path(out["best_controller"]).exists()
     for name in ("config.json", "checkpoint.npz", "history.csv", "best_controller.json", "learning_curve.png",
                  "controls.png", "gait.png", "gait.gif", "summary.json"):
@@ -56,7 +59,8 @@ def test_tiny_train_writes_every_artifact(tmp_path, capsys):
     best = [float(r[1]) for r in hist]
     assert best == sorted(best)  # the best never gets worse
     assert out["best_speed"] == pytest.approx(best[-1])
-    r = [float(r[5]) for r in hist]
+    header = [h for h in (run / "history.csv").read_text().splitlines()[0].split(",") if h != "wall_time"]
+    r = [float(row[header.index("r")]) for row in hist]
     np.testing.assert_allclose(r, 0.99 ** np.arange(1, 4), rtol=1e-6)
     # The learned controller is a valid file for `snakejax evaluate`, with the command printed.
     assert main([*command.split()[1:], "--json"]) == 0
@@ -235,7 +239,7 @@ def test_replicas_average_nudged_copies():
 
     timing = dict(march_time=0.4, max_pause=0.2, n_cycles=1)
     theta = np.stack([lee2009(), lee2009()])
-    plain = Trainer(TrainConfig(**timing))
+    plain = Trainer(TrainConfig(replicas=1, **timing))
     exact = Trainer(TrainConfig(replicas=3, replica_noise=0.0, **timing))
     noisy = Trainer(TrainConfig(replicas=3, replica_noise=1e-3, **timing))
     s0, _ = plain.evaluate(theta)
@@ -307,3 +311,53 @@ def test_the_recorded_motion_is_the_scored_one():
     _, again, states = evaluate_trajectory(lee2009(), config=cfg)
     assert float(again.distance) == float(scored.distance)  # bit for bit: the picture is the scored run
     assert states.pos.shape[0] == 3 and states.batch_shape[0] > 20  # frames are the batch axis (time)
+
+
+def test_common_nudges_compare_candidates_on_the_same_noise(tmp_path):
+    """The default objective: each candidate the mean of itself and R−1 nudged copies, the
+    nudges common to the iteration's candidates (two equal candidates score equally; with
+    independent nudges they do not), with a standard error; the fresh re-score draws copies
+    the search never saw and is reproducible."""
+    from snakejax.control.controller import lee2009
+    from snakejax.train import TrainConfig, Trainer
+
+    timing = dict(march_time=0.4, max_pause=0.2, n_cycles=1, replica_noise=1e-3)
+    theta = np.stack([lee2009(), lee2009()])
+    assert TrainConfig().replicas > 1 and TrainConfig().common_nudges
+    common = Trainer(TrainConfig(replicas=3, rescore=3, **timing))
+    alone = Trainer(TrainConfig(replicas=3, common_nudges=False, **timing))
+    m, ok, se = common.score(theta, iteration=1)
+    assert ok.all() and m[0] == m[1] and se[0] == se[1] and np.isfinite(se).all() and se[0] > 0
+    m2, _, _ = alone.score(theta, iteration=1)
+    assert m2[0] != m2[1]
+    r1, r2 = common.rescore(theta[0]), common.rescore(theta[0])
+    assert r1 == r2 and r1["copies"] == 3 and r1["valid_copies"] == 3
+    nominal = Trainer(TrainConfig(replicas=1, **timing)).evaluate(theta[:1])[0][0]
+    assert r1["nominal"] == nominal and np.isfinite([r1["mean"], r1["std"], r1["se"]]).all()
+    # fresh copies: not the training iteration's copies
+    assert all(r1["mean"] != common.score(theta[:1], iteration=i)[0][0] for i in range(4))
+    # a run folder written before common nudges existed resumes with independent nudges
+    cfg = tmp_path / "config.json"
+    d = dataclasses.asdict(TrainConfig(replicas=3, **timing))
+    del d["common_nudges"], d["rescore"], d["sigma0"]
+    cfg.write_text(json.dumps(d))
+    old = TrainConfig.from_json(cfg)
+    assert not old.common_nudges and old.digest() == dataclasses.replace(old, rescore=0).digest()
+
+
+@pytest.mark.parametrize("strategy", ["cma-es", "snes"])
+def test_evolution_strategies_train_and_extend_exactly(tmp_path, strategy):
+    """evosax CMA-ES / SNES on the training loop: a run extended with --iterations ends exactly
+    as one asked for that many (the evosax state is checkpointed)."""
+    pytest.importorskip("evosax")
+    base = ["--strategy", strategy, "--population", "6", "--march-time", "0.4", "--max-pause", "0.2", "--cycles", "1",
+            "--replicas", "2", "--rescore", "2", "--no-figures", "--json"]
+    full, part = tmp_path / "full", tmp_path / "part"
+    assert main(["train", *base, "--iterations", "3", "--out", str(full)]) == 0
+    assert main(["train", *base, "--iterations", "2", "--out", str(part)]) == 0
+    assert main(["train", "--resume", str(part), "--iterations", "3", "--json"]) == 0
+    assert _history(full) == _history(part)
+    a, b = (json.loads((r / "best_controller.json").read_text()) for r in (full, part))
+    assert a["params"] == b["params"]
+    summary = json.loads((full / "summary.json").read_text())
+    assert summary["config"]["strategy"] == strategy and summary["expected"]["copies"] == 2

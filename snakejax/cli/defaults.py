@@ -11,7 +11,7 @@ FRICTION = 1.0  # snakejax.model.system.ContactParams().friction
 BUMP_HEIGHT, BUMP_WIDTH, BUMP_DENSITY = 0.05, 0.5, 0.5  # snakejax.model.terrain
 TERRAIN_KINDS = ("flat", "slope", "bumps")  # snakejax.model.terrain.TERRAIN_KINDS
 PRESETS = ("lee2009",)  # snakejax.control.controller.PRESETS
-STRATEGIES = ("metropolis", "restart")  # sorted(snakejax.search.anneal.STRATEGIES)
+STRATEGIES = ("restart", "metropolis", "cma-es", "snes")  # snakejax.search.anneal.ALL_STRATEGIES
 AGGREGATES = ("mean", "min")  # snakejax.train.AGGREGATES
 
 TRAIN = {  # dataclasses.asdict(snakejax.train.TrainConfig())
@@ -22,8 +22,10 @@ TRAIN = {  # dataclasses.asdict(snakejax.train.TrainConfig())
     "slope": 0.0,
     "extra_slopes": (),
     "aggregate": "mean",
-    "replicas": 1,
+    "replicas": 4,
     "replica_noise": 1e-4,
+    "common_nudges": True,
+    "rescore": 16,
     "friction": FRICTION,
     "dt": DEFAULT_DT,
     "n_nodes": 9,
@@ -32,6 +34,7 @@ TRAIN = {  # dataclasses.asdict(snakejax.train.TrainConfig())
     "neighbour_scale": 0.05,
     "temperature0": 0.05,
     "temperature_cooling": 0.97,
+    "sigma0": 0.25,
     "march_time": 3.0,
     "max_pause": 2.0,
     "n_cycles": 3,

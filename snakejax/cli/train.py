@@ -28,12 +28,12 @@ FIELDS = {
     "heading_penalty": "heading_penalty", "aggregate": "aggregate", "friction": "friction", "dt": "dt",
     "strategy": "strategy", "neighbour_scale": "neighbour_scale", "cooling": "cooling", "replicas": "replicas",
     "replica_noise": "replica_noise", "march_time": "march_time", "max_pause": "max_pause", "cycles": "n_cycles",
-    "dtype": "dtype", "bump_height": "bump_height", "bump_width": "bump_width", "bump_density": "bump_density",
+    "dtype": "dtype", "sigma0": "sigma0", "rescore": "rescore", "bump_height": "bump_height", "bump_width": "bump_width", "bump_density": "bump_density",
     "terrains": "terrains", "terrain_seed": "terrain_seed", "heading": "heading_deg",
 }
 ARTIFACTS_NOTE = (
-    "the best nominal score is one draw of a chaotic objective (the search keeps its luckiest draw); "
-    "the nudged copies' mean is the speed to expect"
+    "one rollout is one draw of a chaotic objective, and a search keeps its luckiest draws; "
+    "the mean over fresh nudged copies is the speed to expect"
 )
 
 
@@ -62,14 +62,20 @@ def add_arguments(p):
     p.add_argument("--friction", type=float, default=None, help=f"Coulomb friction coefficient (default {FRICTION:g})")
     p.add_argument("--dt", type=float, default=None, help=f"simulation step in s (default {d['dt']:g})")
     p.add_argument("--strategy", choices=STRATEGIES, default=None,
-                   help=f"annealing strategy (default {d['strategy']})")
+                   help="search: the original's restart annealing, Metropolis chains, or an evosax evolution "
+                        f"strategy (cma-es, snes; needs the evo extra) (default {d['strategy']})")
+    p.add_argument("--sigma0", type=float, default=None,
+                   help=f"evolution strategies' initial step, a fraction of each bound's range (default {d['sigma0']:g})")
     p.add_argument("--neighbour-scale", type=float, default=None,
                    help=f"neighbour step std as a fraction of each bound's range (default {d['neighbour_scale']:g})")
     p.add_argument("--cooling", type=float, default=None,
                    help=f"exploration factor r times this each iteration (default {d['cooling']:g})")
     p.add_argument("--replicas", type=int, default=None,
-                   help="score each candidate as the mean of R nudged copies (robust to chaos; R× cost) "
-                        f"(default {d['replicas']})")
+                   help="score each candidate as the mean of R copies, itself and R-1 nudged (the expected speed, "
+                        f"robust to chaos; R× cost; 1: the original's nominal search) (default {d['replicas']})")
+    p.add_argument("--rescore", type=int, default=None,
+                   help="re-score the best on this many fresh nudged copies at the end: the expected speed reported "
+                        f"(0: none) (default {d['rescore']})")
     p.add_argument("--replica-noise", type=float, default=None,
                    help=f"std of the replicas' parameter nudges, as a fraction of each bound's range "
                         f"(default {d['replica_noise']:g})")
@@ -106,8 +112,16 @@ def run(args) -> int:
         print(json.dumps({k: v for k, v in summary.items() if k != "config"}))
         return 0
     print(f"run folder: {summary['run_dir']}")
-    print(f"best speed: {summary['best_speed']:.4f} length units/s "
-          f"({summary['best_body_lengths_per_s']:.4f} body lengths/s) after {summary['iterations']} iterations")
+    what = (f"mean of {summary['config']['replicas']} copies" if summary["objective"] == "expected"
+            else "one nominal rollout")
+    se = summary.get("best_se")
+    print(f"best score in the search: {summary['best_speed']:.4f}"
+          f"{f' ± {se:.3f}' if se is not None and math.isfinite(se) else ''} length units/s ({what}) "
+          f"after {summary['iterations']} iterations")
+    ex = summary.get("expected")
+    if ex:
+        print(f"expected speed (fresh re-score, {ex['valid_copies']}/{ex['copies']} nudged copies): "
+              f"{ex['mean']:.4f} ± {ex['se']:.3f} length units/s (std {ex['std']:.3f}; nominal {ex['nominal']:.4f})")
     print("wrote:")
     for path in summary["artifacts"]:
         print(f"  {path}")
@@ -180,32 +194,9 @@ def _as_flag(message: str) -> str:
 def _config(TrainConfig, args, kind, slopes):
     return TrainConfig(
         terrain="flat" if kind == "slope" else kind,
-        bump_height=args.bump_height,
-        bump_width=args.bump_width,
-        bump_density=args.bump_density,
-        terrains=args.terrains,
-        terrain_seed=args.terrain_seed,
-        joints=args.joints,
-        steer=args.steer,
-        heading_deg=args.heading,
-        heading_penalty=args.heading_penalty,
-        strategy=args.strategy,
-        population=args.population,
-        iterations=args.iterations,
-        seed=args.seed,
         slope=slopes[0],
         extra_slopes=tuple(slopes[1:]),
-        aggregate=args.aggregate,
-        replicas=args.replicas,
-        replica_noise=args.replica_noise,
-        friction=args.friction,
-        dt=args.dt,
-        neighbour_scale=args.neighbour_scale,
-        cooling=args.cooling,
-        march_time=args.march_time,
-        max_pause=args.max_pause,
-        n_cycles=args.cycles,
-        dtype=args.dtype,
+        **{field: getattr(args, dest) for dest, field in FIELDS.items()},
     )
 
 

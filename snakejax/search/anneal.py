@@ -21,7 +21,7 @@ count as −inf: a blown-up rollout can never become the best.
 from __future__ import annotations
 
 import numbers
-from typing import Callable
+from typing import Any, Callable
 
 import equinox as eqx
 import jax
@@ -44,6 +44,8 @@ class AnnealConfig(eqx.Module):
         neighbour_scale: std of a neighbour step as a fraction of each box side, in [0, 10].
         temperature0: initial Metropolis temperature (score units), in [0, 1e9].
         temperature_cooling: T ← temperature_cooling · T each iteration, in [0, 1].
+        sigma0: initial step size of the evolution strategies (:mod:`snakejax.search.evolution`)
+            as a fraction of each box side, in (0, 10].
 
     Python, numpy and JAX numbers are accepted alike; concrete values (arrays too) are checked
     against these ranges, traced ones (inside ``vmap``/``jit``) cannot be.
@@ -55,6 +57,7 @@ class AnnealConfig(eqx.Module):
     neighbour_scale: Float[Array, ""]
     temperature0: Float[Array, ""]
     temperature_cooling: Float[Array, ""]
+    sigma0: Float[Array, ""]
 
     def __init__(
         self,
@@ -64,6 +67,7 @@ class AnnealConfig(eqx.Module):
         neighbour_scale=0.05,
         temperature0=0.05,
         temperature_cooling=0.97,
+        sigma0=0.25,
     ):
         population = _population(population)
         for name, v, lo, hi in (
@@ -72,6 +76,7 @@ class AnnealConfig(eqx.Module):
             ("neighbour_scale", neighbour_scale, 0.0, 10.0),
             ("temperature0", temperature0, 0.0, 1e9),
             ("temperature_cooling", temperature_cooling, 0.0, 1.0),
+            ("sigma0", sigma0, 1e-12, 10.0),
         ):
             _check_range(name, v, lo, hi)
         f = jnp.result_type(float)
@@ -81,6 +86,7 @@ class AnnealConfig(eqx.Module):
         self.neighbour_scale = jnp.asarray(neighbour_scale, f)
         self.temperature0 = jnp.asarray(temperature0, f)
         self.temperature_cooling = jnp.asarray(temperature_cooling, f)
+        self.sigma0 = jnp.asarray(sigma0, f)
 
 
 def _population(v) -> int:
@@ -126,6 +132,8 @@ class AnnealState(eqx.Module):
         current: (K, D) Metropolis chain positions; current_score: (K,).
         r: () exploration factor; temperature: () Metropolis temperature.
         iteration: () completed iterations; evaluations: () candidates evaluated.
+        extra: a strategy's own state (a pytree; the evosax state of
+            :class:`~snakejax.search.evolution.EvosaxStrategy`), ``None`` for annealing.
     """
 
     best_params: Float[Array, " D"]
@@ -136,6 +144,7 @@ class AnnealState(eqx.Module):
     temperature: Float[Array, ""]
     iteration: Int[Array, ""]
     evaluations: Int[Array, ""]
+    extra: Any = None
 
 
 def _uniform(key, lower, upper, shape):
@@ -243,6 +252,7 @@ class MetropolisAnnealing(Strategy):
             temperature=state.temperature * config.temperature_cooling,
             iteration=state.iteration + 1,
             evaluations=state.evaluations + population.shape[0],
+            extra=state.extra,
         )
 
 
@@ -300,11 +310,24 @@ def anneal_scan(strategy: Strategy, config: AnnealConfig, evaluate: Evaluate, ke
 
 
 STRATEGIES: dict[str, type[Strategy]] = {"restart": RestartAnnealing, "metropolis": MetropolisAnnealing}
-"""The annealing strategies by name (``snakejax train --strategy``, :func:`snakejax.search.optimize.annealing`)."""
+"""The annealing strategies by name (:func:`snakejax.search.optimize.annealing`)."""
+
+EVOLUTION_STRATEGIES = ("cma-es", "snes")
+"""The evosax strategies by name (:mod:`snakejax.search.evolution`; need the ``evo`` extra)."""
+
+ALL_STRATEGIES = (*STRATEGIES, *EVOLUTION_STRATEGIES)
+"""Every ``snakejax train --strategy``: annealing, then evolution strategies."""
 
 
-def make_strategy(name: str, lower, upper) -> Strategy:
-    """The strategy called ``name`` (a key of :data:`STRATEGIES`) on the box ``[lower, upper]``."""
+def make_strategy(name: str, lower, upper, population: int | None = None) -> Strategy:
+    """The strategy called ``name`` (one of :data:`ALL_STRATEGIES`) on the box ``[lower, upper]``;
+    the evolution strategies also need the ``population`` (their shapes are static)."""
+    if name in EVOLUTION_STRATEGIES:
+        from .evolution import EvosaxStrategy
+
+        if population is None:
+            raise ValueError(f"strategy {name!r} needs the population size")
+        return EvosaxStrategy(name, lower, upper, population)
     if name not in STRATEGIES:
-        raise ValueError(f"annealing strategy must be one of {sorted(STRATEGIES)}, got {name!r}")
+        raise ValueError(f"strategy must be one of {sorted(ALL_STRATEGIES)}, got {name!r}")
     return STRATEGIES[name](lower, upper)
