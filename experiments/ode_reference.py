@@ -410,7 +410,10 @@ def table(summary) -> str:
 
 
 def _commit() -> str | None:
-    r = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True, cwd=common.ROOT)
+    try:
+        r = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True, cwd=common.ROOT)
+    except OSError:
+        return None
     return r.stdout.strip() or None
 
 
