@@ -3,6 +3,7 @@
     python experiments/ode_reference.py [--out results/ode] [--quick] [--nudges 15]
         [--nudge-scale 1e-6] [--nudge-seed 0] [--dts 0.05,0.01,0.002]
         [--controllers lee2009,docs/controllers/robust_seed1.json,...] [--no-snakejax]
+        [--contact-erp 0.2 --contact-cfm 1e-5]
 
 Every controller (default: the ``lee2009`` preset and every file in ``docs/controllers/``)
 and ``--nudges`` nudged copies of it are scored in ODE (the Open Dynamics Engine the 2009
@@ -39,7 +40,8 @@ with the system C compiler and called through ctypes):
   ``ContactParams().friction`` = 1, and soft contact: the ERP/CFM that make each contact
   snakejax's spring–damper (k = 5000, c = 35.4 per point) at that step,
   ``ERP = h·k / (h·k + c)``, ``CFM = 1 / (h·k + c)`` (dt 0.05: 0.876, 3.5e-3; dt 0.01:
-  0.586, 1.2e-2; dt 0.002: 0.220, 2.2e-2);
+  0.586, 1.2e-2; dt 0.002: 0.220, 2.2e-2), or one fixed pair for every dt
+  (``--contact-erp``, ``--contact-cfm``: a sensitivity check of that choice);
 * world: gravity 9.81 along −z, ``dWorldStep`` (the big-matrix LCP stepper), default world
   ERP 0.2 and CFM 1e-10 (double precision), no auto-disable, no self-collision.
 
@@ -195,14 +197,15 @@ def check_spec(spec, layout) -> None:
         raise ValueError("ode_reference: only pitch-only worms without steering can be rebuilt in ODE")
 
 
-def worm_config(spec, layout, objective, dt: float, stops: bool, friction: float = 1.0) -> WormConfig:
-    """The driver's settings for ``spec`` and ``objective`` at step ``dt`` (s)."""
+def worm_config(spec, layout, objective, dt: float, stops: bool, friction: float = 1.0, contact=None) -> WormConfig:
+    """The driver's settings for ``spec`` and ``objective`` at step ``dt`` (s); ``contact``:
+    ``(erp, cfm)`` for every dt instead of :func:`contact_erp_cfm`'s snakejax-equivalent ones."""
     from snakejax.task.objective import horizon_steps
 
     dt = float(dt)
     if not (math.isfinite(dt) and dt > 0):
         raise ValueError(f"dt must be positive and finite, got {dt!r}")
-    erp, cfm = contact_erp_cfm(dt)
+    erp, cfm = contact_erp_cfm(dt) if contact is None else contact
     g = objective.gait
     return WormConfig(
         n_segments=spec.n_segments, n_muscles=spec.n_muscles, n_nodes=layout.n_nodes, n_cycles=objective.n_cycles,
@@ -296,14 +299,15 @@ def resolve(items) -> list[tuple[str, object]]:
     return out
 
 
-def ode_rows(controllers, copies, dts, objective, log=print) -> list[dict]:
-    """Score every controller's copies in ODE at every dt, with and without stops."""
+def ode_rows(controllers, copies, dts, objective, contact=None, log=print) -> list[dict]:
+    """Score every controller's copies in ODE at every dt, with and without stops
+    (``contact``: see :func:`worm_config`)."""
     rows = []
     for label, saved in controllers:
         for dt in dts:
             for stops in (True, False):
                 t0 = time.perf_counter()
-                cfg = worm_config(saved.spec, saved.layout, objective, dt, stops)
+                cfg = worm_config(saved.spec, saved.layout, objective, dt, stops, contact=contact)
                 for i, theta in enumerate(copies[label]):
                     r = ode_rollout(theta, saved.spec, saved.layout, cfg)
                     rows.append(dict(controller=label, dt=float(dt), stops=stops, copy=i, score=r["score"],
@@ -370,8 +374,13 @@ def plot(summary, path=None):
     import matplotlib.pyplot as plt
 
     labels = list(dict.fromkeys(r["controller"] for r in summary))
-    fig, axes = plt.subplots(1, len(labels), figsize=(3.2 * len(labels) + 0.8, 3.6), sharey=True, squeeze=False)
-    for ax, label in zip(axes[0], labels):
+    dts = sorted({r["dt"] for r in summary})
+    ncol = min(len(labels), 2)
+    nrow = -(-len(labels) // ncol)
+    fig, axes = plt.subplots(nrow, ncol, figsize=(4.6 * ncol, 3.3 * nrow + 0.5), sharey=True, squeeze=False)
+    for ax in axes.flat[len(labels):]:
+        ax.set_visible(False)
+    for ax, label in zip(axes.flat, labels):
         for stops, style, off in ((True, "o-", 0.97), (False, "s--", 1.03)):
             g = sorted((r for r in summary if r["controller"] == label and r["stops"] == stops), key=lambda r: r["dt"])
             dt = np.array([r["dt"] for r in g])
@@ -383,16 +392,19 @@ def plot(summary, path=None):
                        alpha=0.3, lw=0, label=f"snakejax (dt {s['snakejax_dt']:g} s) mean ± std")
             ax.axhline(s["snakejax_mean"], color="0.4", lw=1)
         ax.set_xscale("log")
+        ax.set_xticks(dts, [f"{d:g}" for d in dts])
+        ax.minorticks_off()
         ax.axhline(0, color="k", lw=0.6)
         ax.set_title(label, fontsize=9)
         ax.set_xlabel("time step dt (s)")
         ax.grid(alpha=0.3)
-    axes[0][0].set_ylabel("score: forward speed (length units / s)")
-    axes[0][0].legend(fontsize=7)
+    for row in axes:
+        row[0].set_ylabel("score (length units / s)")
+    axes[0][0].legend(fontsize=7, loc="lower left")
     fig.suptitle("ODE rebuild vs snakejax: mean ± std over nudged copies", fontsize=10)
     fig.tight_layout()
     if path is not None:
-        fig.savefig(path, dpi=110)
+        fig.savefig(path, dpi=90)
     return fig
 
 
@@ -427,8 +439,19 @@ def parse_args(argv=None) -> argparse.Namespace:
     p.add_argument("--dts", default=None, help=f"ODE steps in s, comma-separated (default {DEFAULT_DTS}; quick {QUICK_DTS})")
     p.add_argument("--controllers", default=None,
                    help="comma-separated presets / controller files (default lee2009 + docs/controllers/*.json)")
+    p.add_argument("--contact-erp", type=float, default=None,
+                   help="soft-contact ERP for every dt (with --contact-cfm; default: snakejax's spring at each dt)")
+    p.add_argument("--contact-cfm", type=float, default=None, help="soft-contact CFM for every dt (with --contact-erp)")
     p.add_argument("--no-snakejax", action="store_true", help="skip the snakejax side (ODE only)")
     args = p.parse_args(argv)
+    if (args.contact_erp is None) != (args.contact_cfm is None):
+        raise SystemExit("--contact-erp and --contact-cfm go together")
+    args.contact = None
+    if args.contact_erp is not None:
+        if not (0 < args.contact_erp <= 1 and args.contact_cfm >= 0 and math.isfinite(args.contact_cfm)):
+            raise SystemExit(f"--contact-erp must be in (0, 1] and --contact-cfm >= 0, got {args.contact_erp:g}, "
+                             f"{args.contact_cfm:g}")
+        args.contact = (args.contact_erp, args.contact_cfm)
     if args.nudges is None:
         args.nudges = 2 if args.quick else 15
     if args.nudges < 0:
@@ -462,7 +485,7 @@ def main(argv=None) -> int:
               if args.nudges else np.asarray(s.params, float)[None] for label, s in controllers}
     print(f"{len(controllers)} controllers x {len(args.dts)} dts x stops on/off x {args.nudges} copies, "
           f"{objective.n_cycles} cycles of {objective.gait.march_time:g} s + <= {objective.gait.max_pause:g} s")
-    rows = ode_rows(controllers, copies, args.dts, objective)
+    rows = ode_rows(controllers, copies, args.dts, objective, contact=args.contact)
     t_ode = time.perf_counter() - t_start
     sj = None if args.no_snakejax else snakejax_scores(controllers, copies, objective)
     for r in rows:
@@ -484,7 +507,7 @@ def main(argv=None) -> int:
                        max_pause=objective.gait.max_pause),
         ode=dict(version=_ode_version(), stepper="dWorldStep", world_erp=0.2, world_cfm=1e-10, friction="dContactApprox1",
                  mu=1.0, contact_spring=CONTACT_STIFFNESS, contact_damper=CONTACT_DAMPING,
-                 contact_erp_cfm={f"{dt:g}": contact_erp_cfm(dt) for dt in args.dts}),
+                 contact_erp_cfm={f"{dt:g}": args.contact or contact_erp_cfm(dt) for dt in args.dts}),
         controllers={label: (str(s.name), s.params.tolist()) for label, s in controllers},
         summary=[{k: _finite_or_none(v) for k, v in r.items()} for r in summary], commit=_commit(), python=platform.python_version(), machine=platform.machine(),
         ode_time=t_ode, wall_time=time.perf_counter() - t_start,

@@ -95,6 +95,10 @@ def test_bad_input_one_line_errors(tmp_path):
         ode.main(["--dts", "0.01,0", "--out", str(tmp_path)])
     with pytest.raises(SystemExit, match="--nudges must be >= 0"):
         ode.main(["--nudges", "-1", "--out", str(tmp_path)])
+    with pytest.raises(SystemExit, match="go together"):
+        ode.main(["--contact-erp", "0.2", "--out", str(tmp_path)])
+    with pytest.raises(SystemExit, match="--contact-erp must be in"):
+        ode.main(["--contact-erp", "1.5", "--contact-cfm", "1e-5", "--out", str(tmp_path)])
     s = _lee2009()
     with pytest.raises(ValueError, match="dt must be positive"):
         ode.worm_config(s.spec, s.layout, common.objective_config(), -0.01, True)
