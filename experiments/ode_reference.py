@@ -236,7 +236,7 @@ def ode_rollout(theta, spec, layout, config: WormConfig, log_steps: int = 0) -> 
                       _ptr(tau) if log_steps > 0 else null, _ptr(q) if log_steps > 0 else null, int(max(log_steps, 0)))
     if rc != 0:
         raise ValueError("ODE driver rejected the model (sizes out of range)")
-    out = {k: float(v) for k, v in zip(RESULT_FIELDS, res)}
+    out = {k: float(v) for k, v in zip(RESULT_FIELDS, res, strict=True)}
     for k in ("fell", "blew_up", "completed"):
         out[k] = bool(out[k])
     if log_steps > 0:
@@ -380,7 +380,7 @@ def plot(summary, path=None):
     fig, axes = plt.subplots(nrow, ncol, figsize=(4.6 * ncol, 3.3 * nrow + 0.5), sharey=True, squeeze=False)
     for ax in axes.flat[len(labels):]:
         ax.set_visible(False)
-    for ax, label in zip(axes.flat, labels):
+    for ax, label in zip(axes.flat, labels, strict=False):
         for stops, style, off in ((True, "o-", 0.97), (False, "s--", 1.03)):
             g = sorted((r for r in summary if r["controller"] == label and r["stops"] == stops), key=lambda r: r["dt"])
             dt = np.array([r["dt"] for r in g])
