@@ -44,17 +44,18 @@ def run(args) -> int:
 
         jax.config.update("jax_enable_x64", True)
     from ..task.objective import ObjectiveConfig
-    from ..viz.figures import gait_trajectory
+    from ..viz.figures import scored_gait
     from ..viz.render import _mpl, gait_figure, save_gif
 
     terrain = terrain_from_args(args)
-    system, outcome, states, frame_dt = gait_trajectory(
+    system, outcome, states, frame_dt, phases = scored_gait(
         saved.params, saved.layout, saved.spec, ObjectiveConfig(heading=heading_from_args(args)), terrain,
         args.friction, args.dt, args.dtype
     )
     save_gif(system, states, out, fps=int(round(1 / frame_dt)), max_frames=240)
     title = f"{saved.name} gait: score {float(outcome.score):.3f} units/s ({terrain_label(args)})"
-    fig = gait_figure(system, states, out.with_suffix(".png"), n_snapshots=8, title=title)
+    fig = gait_figure(system, states, out.with_suffix(".png"), n_snapshots=8, title=title, phases=phases,
+                     outcome=outcome)
     _mpl().close(fig)
     print(f"wrote {out}")
     print(f"wrote {out.with_suffix('.png')}")

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import pathlib
+from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -13,7 +14,7 @@ from ..model.spec import WormSpec
 from ..model.terrain import Terrain
 from ..physics.simulate import DEFAULT_DT
 from ..task.evaluate import evaluate_trajectory
-from ..task.objective import ObjectiveConfig
+from ..task.objective import GaitPhases, ObjectiveConfig, gait_phases
 from .render import _mpl, gait_figure, save_gif
 
 
@@ -67,34 +68,68 @@ def control_functions(theta, layout: ControllerLayout, path=None):
     return fig
 
 
-def gait_trajectory(theta, layout: ControllerLayout, spec: WormSpec, objective: ObjectiveConfig, terrain=0.0,
-                    friction=None, dt=DEFAULT_DT, dtype="float32", frame_dt=0.04):
-    """The scored march/pause motion of ``theta``: (system, outcome, recorded states, frame dt).
+class ScoredGait(NamedTuple):
+    """A scored march/pause rollout, ready to draw (:func:`scored_gait`).
+
+    Attributes:
+        system: the model it ran on.
+        outcome: its :class:`~snakejax.task.objective.Outcome` (the score).
+        states: the frames, one every ``frame_dt`` (a :class:`~snakejax.model.state.State`
+            whose batch axis is time).
+        frame_dt: the frames' spacing (s), a multiple of the step.
+        phases: the march/pause phases of every step (:class:`~snakejax.task.objective.GaitPhases`).
+    """
+
+    system: object
+    outcome: object
+    states: object
+    frame_dt: float
+    phases: GaitPhases
+
+
+def scored_gait(theta, layout: ControllerLayout, spec: WormSpec, objective: ObjectiveConfig, terrain=0.0,
+                friction=None, dt=DEFAULT_DT, dtype="float32", frame_dt=0.04) -> ScoredGait:
+    """The scored march/pause motion of ``theta`` with its march/pause phases.
 
     ``terrain`` is a :class:`~snakejax.model.terrain.Terrain` or a plane's slope ratio.
 
     Runs :func:`snakejax.task.evaluate.evaluate_trajectory`, i.e. the evaluation's own batched
     step loop, so the picture is the rollout that produced the score (a re-simulation
-    compiled differently would, through the chaos, end elsewhere).
+    compiled differently would, through the chaos, end elsewhere).  The states are recorded
+    at every step, so that :func:`~snakejax.task.objective.gait_phases` replays the gait's
+    switching exactly (each pause ends at a step, when the body is straight or on the
+    timer); the frames are every ``round(frame_dt / dt)``-th of them.
     """
     ground = dict(terrain=terrain) if isinstance(terrain, Terrain) else dict(slope=float(terrain))
-    system, outcome, states = evaluate_trajectory(
-        theta, frame_dt=frame_dt, spec=spec, friction=friction, dt=dt, config=objective,
+    system, outcome, every = evaluate_trajectory(
+        theta, frame_dt=dt, spec=spec, friction=friction, dt=dt, config=objective,
         layout=layout, dtype=dtype, **ground,
     )
     if bool(outcome.blew_up):
         raise FloatingPointError("the gait's simulation blew up; nothing to draw")
-    return system, outcome, states, max(1, int(round(frame_dt / dt))) * dt
+    phases = gait_phases(objective, every)
+    k = max(1, int(round(frame_dt / dt)))
+    states = jax.tree_util.tree_map(lambda x: x[..., ::k], every)
+    return ScoredGait(system, outcome, states, k * dt, phases)
+
+
+def gait_trajectory(theta, layout: ControllerLayout, spec: WormSpec, objective: ObjectiveConfig, terrain=0.0,
+                    friction=None, dt=DEFAULT_DT, dtype="float32", frame_dt=0.04):
+    """The scored march/pause motion of ``theta``: (system, outcome, recorded states, frame dt).
+
+    The first four fields of :func:`scored_gait` (which also gives the march/pause phases).
+    """
+    return tuple(scored_gait(theta, layout, spec, objective, terrain, friction, dt, dtype, frame_dt)[:4])
 
 
 def gait_artifacts(theta, layout, spec, objective, config, out):
     """Write ``gait.png`` and ``gait.gif`` for ``theta`` into ``out``."""
     plt = _mpl()
     out = pathlib.Path(out)
-    system, outcome, states, frame_dt = gait_trajectory(
+    system, outcome, states, frame_dt, phases = scored_gait(
         theta, layout, spec, objective, config.terrain_for(config.slope), config.friction, config.dt, config.dtype
     )
-    title = f"learned gait (march/pause): score {float(outcome.score):.3f} units/s over {float(outcome.time):.1f} s"
-    fig = gait_figure(system, states, out / "gait.png", n_snapshots=8, title=title)
+    title = f"learned gait (march/pause): score {float(outcome.score):.3f} units/s over {float(outcome.time):.2f} s"
+    fig = gait_figure(system, states, out / "gait.png", n_snapshots=8, title=title, phases=phases, outcome=outcome)
     plt.close(fig)
     save_gif(system, states, out / "gait.gif", fps=int(round(1 / frame_dt)), max_frames=240)

@@ -70,12 +70,46 @@ def _draw_worm(ax, outline, color, alpha=1.0):
     return patches
 
 
-def gait_figure(system: System, states, path=None, n_snapshots: int = 6, title: str | None = None):
+PAUSE_COLOR = "0.88"
+"""Face colour of the pause spans on time axes (marches are left white)."""
+
+
+def shade_phases(ax, phases, legend: bool = True):
+    """Shade the pauses of ``phases`` (:class:`~snakejax.task.objective.GaitPhases`) on a time
+    axis in light grey, mark the end of the scored window, and put march / pause in the legend.
+
+    Each pause is one ``axvspan`` (its ``gid`` is ``"pause"``, the window's end line's
+    ``"window_end"``), drawn behind the data.  Returns the list of pause spans.
+    """
+    from matplotlib.patches import Patch
+
+    spans = []
+    for a, b in phases.pauses:
+        spans.append(ax.axvspan(a, b, facecolor=PAUSE_COLOR, edgecolor="none", zorder=0, gid="pause"))
+    handles = [Patch(facecolor="white", edgecolor="0.6", label="march"),
+               Patch(facecolor=PAUSE_COLOR, edgecolor="0.6", label="pause")]
+    if np.isfinite(phases.window_end):
+        line = ax.axvline(phases.window_end, color="0.3", ls="--", lw=1, gid="window_end")
+        handles.append(line)
+        line.set_label("end of scored window")
+    if legend:
+        ax.legend(handles=handles + [h for h in ax.get_lines() if not h.get_label().startswith("_") and h not in handles],
+                  loc="upper left", fontsize=7)
+    return spans
+
+
+def gait_figure(system: System, states, path=None, n_snapshots: int = 6, title: str | None = None, phases=None,
+                outcome=None):
     """Side-view snapshots (stacked vertically, earliest on top) and COM advance vs time.
 
     ``states`` is a :class:`State` whose batch axis is time (the frames of
     :func:`snakejax.task.evaluate.evaluate_trajectory`, or :func:`snakejax.model.state.frames`
-    of a trajectory's records).  Saves to ``path`` if given and returns the matplotlib figure.
+    of a trajectory's records).  With ``phases`` (:class:`~snakejax.task.objective.GaitPhases`
+    of the same rollout, e.g. from :func:`snakejax.viz.figures.scored_gait`) the advance panel
+    shades the pauses (:func:`shade_phases`); with ``outcome`` (its
+    :class:`~snakejax.task.objective.Outcome`) the panel's title gives the scored window's
+    distance, time and score, rounded as in the figure's title.  Saves to ``path`` if given
+    and returns the matplotlib figure.
     """
     plt = _mpl()
     outl = segment_outlines(system, states)
@@ -102,14 +136,22 @@ def gait_figure(system: System, states, path=None, n_snapshots: int = 6, title: 
     ax0.set_yticks(offsets, [f"t = {t[k]:.2f} s" for k in idx], fontsize=8)
     ax0.set_title("side view, snapshots")
     top_view(ax2, system, states, com)
-    ax1.plot(t, com[:, 0] - com[0, 0], color="C0")
+    ax1.plot(t, com[:, 0] - com[0, 0], color="C0", label="centre of mass")
     ax1.set_xlabel("time (s)")
     ax1.set_ylabel("centre-of-mass advance along x (length units)")
     ax1.grid(alpha=0.3)
-    # Δx / Δt of the recorded frames: the score (advance along the ground's uphill direction
-    # over the measured cycles) is in the title, so the panel says what it computes.
-    dx = com[-1, 0] - com[0, 0]
-    ax1.set_title(f"Δx = {dx:.2f} length units in {t[-1] - t[0]:.1f} s")
+    ax1.set_xlim(t[0], t[-1])
+    if phases is not None:
+        shade_phases(ax1, phases)
+    if outcome is not None:
+        # The scored numbers themselves: advance along the ground's uphill direction over
+        # the measured cycles, their duration, and their ratio (the score, as in the title).
+        d, T, score = float(outcome.distance), float(outcome.time), float(outcome.score)
+        ax1.set_title(f"scored: {d:.2f} length units in {T:.2f} s = {score:.3f} units/s", fontsize=10)
+    else:
+        # Δx / Δt of the recorded frames.
+        dx = com[-1, 0] - com[0, 0]
+        ax1.set_title(f"Δx = {dx:.2f} length units in {t[-1] - t[0]:.1f} s")
     if title:
         fig.suptitle(title)
     fig.tight_layout()
