@@ -168,3 +168,25 @@ def test_terrain_quick_trains_both_pitch_yaw_gaits_and_writes_the_study(tmp_path
     assert steer["steer_muscles"] == [3, 4] and steer["spec"]["joints"] == "pitch-yaw"
     _png(tmp_path / "terrain.png")
     assert json.loads((tmp_path / "summary.json").read_text())["fields"] == 4
+
+
+@pytest.mark.slow  # ~1.5 min on 2 cores, most of it the one kernel compile
+def test_dt_study_quick_writes_the_comparison(tmp_path):
+    stdout = _run("dt_study.py", "--out", str(tmp_path))
+    assert "max/path" in stdout
+    rows = _rows(tmp_path / "dt_study.csv")
+    # 2 gaits x 2 coarser steps x 2 horizons, each against the finest step (0.5 ms in quick mode).
+    assert len(rows) == 2 * 2 * 2
+    assert {r["gait"] for r in rows} == {"lee2009", "travelling-wave"}
+    assert {float(r["dt"]) for r in rows} == {0.002, 0.001} and {r["reference_dt"] for r in rows} == {"0.0005"}
+    for r in rows:
+        assert r["comparison"] == "dt_vs_finest" and r["dtype"] == "float32"
+        mx, rms, trav = _num(r["max_err"]), _num(r["rms_err"]), _num(r["travelled"])
+        assert 0 <= rms <= mx and trav > 0
+        assert math.isclose(_num(r["rel_max"]), mx / trav) and r["within_5pct"] == str(int(mx / trav <= 0.05))
+    scores = _rows(tmp_path / "dt_scores.csv")
+    assert len(scores) == 2 * 3 and all(r["completed"] == "1" and r["blew_up"] == "0" for r in scores)
+    for name in ("dt_study.png", "dt_paths.png"):
+        _png(tmp_path / name)
+    info = json.loads((tmp_path / "summary.json").read_text())
+    assert info["mode"] == "quick" and info["reference_dt"] == 0.0005 and info["tolerance"] == 0.05
