@@ -57,7 +57,8 @@ from .model.spec import WormSpec
 from .model.system import ContactParams
 from .model.terrain import BUMP_DENSITY, BUMP_HEIGHT, BUMP_WIDTH, make_terrain
 from .search import anneal
-from .task.evaluate import DEFAULT_DT, evaluate
+from .task import distributed
+from .task.evaluate import DEFAULT_DT
 from .task.objective import ObjectiveConfig, horizon_steps
 
 AGGREGATES = ("mean", "min")
@@ -343,7 +344,7 @@ class Trainer:
             theta = np.concatenate([theta, np.clip(theta[None] + noise, lo, hi).reshape(-1, theta.shape[1])])
         scores, valid = [], []
         for slope in self.config.slopes:
-            out = evaluate(
+            out = distributed.shared_evaluate(  # each process of a multi-process run scores its share
                 theta,
                 spec=self.spec,
                 terrain=self.config.terrain_for(slope),
@@ -458,6 +459,8 @@ def _write_atomic(path, content) -> None:
     """Write ``content`` (bytes, or a function of the open binary file) to ``path`` through
     :func:`temporary_name` and ``os.replace``: readers see the old file or the new one."""
     path = pathlib.Path(path)
+    if not distributed.current().is_main:  # a multi-process run: process 0 writes the run folder
+        return
     tmp = temporary_name(path)
     try:
         with open(tmp, "wb") as fh:
@@ -599,6 +602,7 @@ def train(config: TrainConfig | None, out, resume: bool = False, progress: bool 
     from the start gives.  The summary's ``artifacts`` lists the files written.
     """
     out = pathlib.Path(out)
+    main = distributed.current().is_main  # only process 0 of a multi-process run writes (or locks) the folder
     if resume:
         check_run_folder(out)
     else:
@@ -606,15 +610,16 @@ def train(config: TrainConfig | None, out, resume: bool = False, progress: bool 
             raise ValueError("a new run needs a TrainConfig")
         if out.exists() and not out.is_dir():
             raise NotADirectoryError(f"{out} is a file, not a run folder")
-        out.mkdir(parents=True, exist_ok=True)
+        if main:
+            out.mkdir(parents=True, exist_ok=True)
     if iterations is not None:
         if not resume:
             raise ValueError("iterations= extends a resumed run; a new run takes config.iterations")
         iterations = _scalar("iterations", "int", iterations)
         if iterations < 1:
             raise ValueError(f"iterations must be a positive integer, got {iterations}")
-    with lock_run_folder(out):
-        return _train(config, out, resume, progress, figures, iterations)
+    with lock_run_folder(out) if main else contextlib.nullcontext():
+        return _train(config, out, resume, progress and main, figures and main, iterations)
 
 
 def _train(config, out: pathlib.Path, resume: bool, progress: bool, figures: bool, iterations) -> dict:
@@ -634,6 +639,7 @@ def _train(config, out: pathlib.Path, resume: bool, progress: bool, figures: boo
     if resume and ckpt.exists():
         state, history = load_checkpoint(ckpt, saved, state)
     done = int(state.iteration)
+    distributed.agree(f"{saved.digest()} {done}", "the run's settings and iterations done")
     target = saved.iterations if iterations is None else iterations
     if target < done:
         raise ValueError(f"{out} has done {done} iterations; it cannot end at --iterations {target} (give >= {done})")
@@ -688,7 +694,8 @@ def _train(config, out: pathlib.Path, resume: bool, progress: bool, figures: boo
         config=dataclasses.asdict(config),
     )
     _write_atomic(out / "summary.json", (json.dumps(summary, indent=2) + "\n").encode())
-    return summary
+    shared = distributed.from_main(json.dumps(summary).encode())  # a multi-process run: process 0's summary
+    return summary if distributed.current().is_main else json.loads(shared)
 
 
 class _CallableModule(types.ModuleType):

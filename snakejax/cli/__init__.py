@@ -53,11 +53,18 @@ def _use_host_devices(n: int) -> None:
     # XLA reads the flag when its CPU backend starts (first use, not ``import jax``).
     flags = os.environ.get("XLA_FLAGS", "")
     os.environ["XLA_FLAGS"] = f"{flags} --xla_force_host_platform_device_count={n}".strip()
+
+
+def _check_host_devices(n: int) -> None:
+    """This process has the ``n`` devices of ``--devices`` (checked once a multi-process run
+    is joined: that must come before jax's backend starts)."""
+    if n <= 1:
+        return
     import jax
 
-    if len(jax.devices()) != n:
+    if len(jax.local_devices()) != n:
         raise ValueError(
-            f"--devices {n}: jax already started with {len(jax.devices())} device(s); set "
+            f"--devices {n}: jax already started with {len(jax.local_devices())} device(s); set "
             f"XLA_FLAGS=--xla_force_host_platform_device_count={n} before starting Python"
         )
 
@@ -98,8 +105,12 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     args = build_parser().parse_args(argv)
     module = importlib.import_module(COMMANDS[args.command][0])
+    from ..task.distributed import joined
+
     try:
-        return int(module.run(args) or 0)
+        with joined(args):  # a multi-process run (train, evaluate): --coordinator ..., or the environment
+            _check_host_devices(known.devices)
+            return int(module.run(args) or 0)
     except ERRORS as e:
         print(f"snakejax {args.command}: error: {one_line(e)}", file=sys.stderr)
         return 2

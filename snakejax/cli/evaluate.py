@@ -53,12 +53,17 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="nudge std as a fraction of each bound's range (default 1e-6)")
     parser.add_argument("--nudge-seed", type=int, default=0, help="seed of the nudges")
     parser.add_argument("--json", action="store_true", help="print one JSON object instead of text")
+    from ..task.distributed import add_arguments as add_process_arguments
+
+    add_process_arguments(parser)
 
 
 def run(args: argparse.Namespace) -> int:
     from ..control.files import resolve_controller
     from ..model.system import ContactParams
-    from ..task.evaluate import as_records, evaluate
+    from ..task.distributed import current
+    from ..task.distributed import shared_evaluate as evaluate  # each process scores its share
+    from ..task.evaluate import as_records
     from ..task.objective import ObjectiveConfig, horizon_steps
 
     saved = resolve_controller(controller_from_args(args))
@@ -129,6 +134,8 @@ def run(args: argparse.Namespace) -> int:
             "median": float(np.median(sc)) if sc.size else None,
             "min": float(sc.min()) if sc.size else None, "max": float(sc.max()) if sc.size else None,
         }
+    if not current().is_main:  # a multi-process run: process 0 prints
+        return 1 if result["blew_up"] else 0
     if args.json:
         print(json.dumps(result))
     else:

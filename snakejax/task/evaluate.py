@@ -100,7 +100,7 @@ def _chunk_fn(spec, layout, config, n_steps, dtype, record_every=None):
 
 
 def _jit_sharded(fn, fast_math):
-    devices = jax.devices()
+    devices = jax.local_devices()  # this process's: in a multi-process run jax.devices() holds all
     if len(devices) > 1:
         # Several devices (e.g. XLA_FLAGS=--xla_force_host_platform_device_count=2, one per
         # core): split each chunk's candidates over them.  Every op is per candidate, so XLA
@@ -282,7 +282,7 @@ def _fast_math(chunk_size, terrain=None):
     # differently (XLA:CPU fuses the terrain into the contact loops differently), so those
     # compile plain and every lane stays bit-identical.
     plane = terrain is None or isinstance(terrain, Plane)
-    return plane and al.fast_math_safe(chunk_size, len(jax.devices()))
+    return plane and al.fast_math_safe(chunk_size, len(jax.local_devices()))
 
 
 def _terrain(terrain, slope):
@@ -309,7 +309,7 @@ def _lane_seeds(terrain, n: int, replicas: int = 1) -> np.ndarray:
 
 def _prepare(spec, config, layout, dtype, dt, slope, friction, contact, n_steps, chunk_size, batch=None):
     """Defaults and boundary checks shared by :func:`evaluate` and :func:`evaluate_trajectory`."""
-    n_dev = len(jax.devices())
+    n_dev = len(jax.local_devices())
     if chunk_size is None:
         chunk_size = default_chunk(batch, n_dev)
     elif n_dev > 1 and isinstance(chunk_size, (int, np.integer)) and chunk_size % n_dev:
