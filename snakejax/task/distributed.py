@@ -152,6 +152,8 @@ def resolve(coordinator=None, num_processes=None, process_id=None, environ=None)
     (addr, addr_from), (n, n_from), (pid, pid_from) = fields[0], fields[1], fields[2]
     if n is not None and n < 1:
         raise ValueError(f"{n_from} must be >= 1, got {n}")
+    if num_processes == 1 and process_id in (None, 0):
+        return SINGLE  # --num-processes 1: run alone, whatever the environment says
     if pid is not None and pid < 0:
         raise ValueError(f"{pid_from} must be >= 0, got {pid}")
     if n is None:
@@ -407,10 +409,10 @@ def shared_evaluate(params, *, evaluate_fn=None, exchange_: Exchange | None = No
     return jax.tree_util.tree_map(lambda x: x[0], out) if single else out
 
 
-def agree(token: str, what: str) -> None:
+def agree(token: str, what: str, exchange_: Exchange | None = None) -> None:
     """Every process must hold the same ``token`` (e.g. a config digest); else ``ValueError``
     naming the first process that differs and ``what`` the token stands for."""
-    ex = exchange()
+    ex = exchange() if exchange_ is None else exchange_
     if not ex.procs.multi:
         return
     tokens = ex.allgather(token.encode())
@@ -420,9 +422,9 @@ def agree(token: str, what: str) -> None:
                              f"{tokens[0].decode()!r}): give every process the same flags")
 
 
-def from_main(value: bytes) -> bytes:
+def from_main(value: bytes, exchange_: Exchange | None = None) -> bytes:
     """Process 0's ``value`` in every process (each passes its own; only process 0's is kept)."""
-    ex = exchange()
+    ex = exchange() if exchange_ is None else exchange_
     if not ex.procs.multi:
         return value
     return ex.allgather(value if ex.procs.is_main else b"")[0]
