@@ -64,9 +64,8 @@ def _fake_eval(theta, **kw):
 
 def test_fake_one_process_goes_through_share_pad_gather():
     """One process, the whole share/pad/gather path: the engine's bits unchanged."""
-    from snakejax.task.evaluate import evaluate
-
     from snakejax import lee2009
+    from snakejax.task.evaluate import evaluate
 
     theta = np.tile(np.asarray(lee2009(), np.float64), (3, 1))
     theta[1, 0] *= 1.01
@@ -333,3 +332,15 @@ def test_train_on_two_processes_equals_one(tmp_path):
         assert s_multi[k] == s_single[k], k
     assert sorted(p.name for p in multi.iterdir()) == sorted(p.name for p in single.iterdir())
     assert outs[1][1] == "" and list(homes[1].iterdir()) == [], _explain(outs)
+
+
+@pytest.mark.slow  # ~35 s: three processes score the 15-s horizon
+def test_evaluate_on_two_processes_prints_once_and_equals_one(tmp_path):
+    addr = f"127.0.0.1:{_free_port()}"
+    ev = [sys.executable, "-m", "snakejax", "evaluate", "lee2009", "--nudges", "5", "--json"]
+    procs = [_spawn([*ev, "--coordinator", addr, "--num-processes", "2", "--process-id", str(i)], tmp_path)
+             for i in range(2)]
+    outs = _wait_all([*procs, _spawn(ev, tmp_path)])
+    assert all(rc == 0 for rc, _, _ in outs), _explain(outs)
+    assert outs[0][1] == outs[2][1] and json.loads(outs[0][1])["nudged"]["count"] == 5
+    assert outs[1][1] == ""
