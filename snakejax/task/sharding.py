@@ -16,14 +16,13 @@ On one CPU host, ``XLA_FLAGS=--xla_force_host_platform_device_count=N`` (set bef
 imported) makes N host devices, one thread each, which is how the SoA engine uses several
 cores (a single XLA:CPU program runs its elementwise loops on one thread).
 
-Multi-host use (several machines, each with its own devices): call
-``jax.distributed.initialize(coordinator_address="host0:1234", num_processes=P,
-process_id=i)`` in every process before any other jax call, then build the same global
-mesh from ``jax.devices()`` (all processes' devices) and create the global batch with
-``jax.make_array_from_process_local_data(sharding, local_block)`` so that each process
-supplies only its own candidates; ``jax.jit`` of the rollout then runs each shard where it
-lives.  Results are global arrays; read them per process with
-``x.addressable_shards`` or gather with ``jax.experimental.multihost_utils.process_allgather``.
+Multi-host use (several processes or machines) is :mod:`snakejax.task.distributed`, not a
+global mesh: each process scores its own contiguous share of the batch on its own devices
+(``jax.local_devices()``, sharded as above) and the processes exchange the raw results
+through the ``jax.distributed`` key-value store, so no array spans processes and CPU
+cross-process collectives (gloo) are not needed.  (After ``jax.distributed.initialize``,
+``jax.devices()`` lists every process's devices, so :func:`batch_mesh` defaults to this
+process's, ``jax.local_devices()``, the same list in a single process.)
 """
 
 from __future__ import annotations
@@ -42,8 +41,8 @@ AXIS = "batch"
 
 
 def batch_mesh(devices=None) -> Mesh:
-    """A 1-D mesh named ``"batch"`` over ``devices`` (default: all of ``jax.devices()``)."""
-    devices = jax.devices() if devices is None else list(devices)
+    """A 1-D mesh named ``"batch"`` over ``devices`` (default: this process's, ``jax.local_devices()``)."""
+    devices = jax.local_devices() if devices is None else list(devices)
     if not devices:
         raise ValueError("batch_mesh: no devices")
     return Mesh(np.asarray(devices), (AXIS,))
@@ -101,7 +100,7 @@ def unpad(tree, batch: int):
 
 
 def _n_shards(mesh: Mesh | None) -> int:
-    return len(jax.devices()) if mesh is None else int(mesh.size)
+    return len(jax.local_devices()) if mesh is None else int(mesh.size)
 
 
 def sharded_simulate(system, state: State, torques, dt, n_steps: int, mesh: Mesh | None = None, **kw):
