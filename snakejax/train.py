@@ -57,7 +57,8 @@ from .model.spec import WormSpec
 from .model.system import ContactParams
 from .model.terrain import BUMP_DENSITY, BUMP_HEIGHT, BUMP_WIDTH, make_terrain
 from .search import anneal
-from .task.evaluate import DEFAULT_DT, evaluate
+from .task import distributed
+from .task.evaluate import DEFAULT_DT
 from .task.objective import ObjectiveConfig, horizon_steps
 
 AGGREGATES = ("mean", "min")
@@ -390,7 +391,7 @@ class Trainer:
         returns (scores (n,), valid (n,))."""
         scores, valid = [], []
         for slope in self.config.slopes:
-            out = evaluate(
+            out = distributed.shared_evaluate(  # each process of a multi-process run scores its share
                 theta,
                 spec=self.spec,
                 terrain=self.config.terrain_for(slope),
@@ -543,6 +544,8 @@ def _write_atomic(path, content) -> None:
     """Write ``content`` (bytes, or a function of the open binary file) to ``path`` through
     :func:`temporary_name` and ``os.replace``: readers see the old file or the new one."""
     path = pathlib.Path(path)
+    if not distributed.current().is_main:  # a multi-process run: process 0 writes the run folder
+        return
     tmp = temporary_name(path)
     try:
         with open(tmp, "wb") as fh:
@@ -689,6 +692,7 @@ def train(config: TrainConfig | None, out, resume: bool = False, progress: bool 
     from the start gives.  The summary's ``artifacts`` lists the files written.
     """
     out = pathlib.Path(out)
+    main = distributed.current().is_main  # only process 0 of a multi-process run writes (or locks) the folder
     if resume:
         check_run_folder(out)
     else:
@@ -696,15 +700,16 @@ def train(config: TrainConfig | None, out, resume: bool = False, progress: bool 
             raise ValueError("a new run needs a TrainConfig")
         if out.exists() and not out.is_dir():
             raise NotADirectoryError(f"{out} is a file, not a run folder")
-        out.mkdir(parents=True, exist_ok=True)
+        if main:
+            out.mkdir(parents=True, exist_ok=True)
     if iterations is not None:
         if not resume:
             raise ValueError("iterations= extends a resumed run; a new run takes config.iterations")
         iterations = _scalar("iterations", "int", iterations)
         if iterations < 1:
             raise ValueError(f"iterations must be a positive integer, got {iterations}")
-    with lock_run_folder(out):
-        return _train(config, out, resume, progress, figures, iterations)
+    with lock_run_folder(out) if main else contextlib.nullcontext():
+        return _train(config, out, resume, progress and main, figures and main, iterations)
 
 
 def _train(config, out: pathlib.Path, resume: bool, progress: bool, figures: bool, iterations) -> dict:
@@ -726,6 +731,7 @@ def _train(config, out: pathlib.Path, resume: bool, progress: bool, figures: boo
         if history:
             trainer.best_se = history[-1]["best_se"]
     done = int(state.iteration)
+    distributed.agree(f"{saved.digest()} {done}", "the run's settings and iterations done")
     target = saved.iterations if iterations is None else iterations
     if target < done:
         raise ValueError(f"{out} has done {done} iterations; it cannot end at --iterations {target} (give >= {done})")
@@ -787,7 +793,8 @@ def _train(config, out: pathlib.Path, resume: bool, progress: bool, figures: boo
         config=dataclasses.asdict(config),
     )
     _write_atomic(out / "summary.json", (json.dumps(summary, indent=2) + "\n").encode())
-    return summary
+    shared = distributed.from_main(json.dumps(summary).encode())  # a multi-process run: process 0's summary
+    return summary if distributed.current().is_main else json.loads(shared)
 
 
 class _CallableModule(types.ModuleType):
