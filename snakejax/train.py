@@ -62,6 +62,9 @@ from .task.evaluate import DEFAULT_DT
 from .task.objective import ObjectiveConfig, horizon_steps
 
 AGGREGATES = ("mean", "min")
+FAMILIES = ("muscles", "joints", "wave")
+"""Controller families (``--family``): the original's 3 muscles × N tents + T; one muscle per
+joint × N tents + T; a travelling wave (one shared profile, a phase lag per joint, T)."""
 
 
 def _plain(v) -> str:
@@ -176,6 +179,7 @@ class TrainConfig:
     terrains: int = 1
     terrain_seed: int = 0
     joints: str = "pitch"
+    family: str = "muscles"
     steer: bool = False
     heading_deg: float = 0.0
     heading_penalty: float = 0.0
@@ -224,6 +228,8 @@ class TrainConfig:
             self.terrain_for(slope)  # range checks of the terrain options
         if self.terrains > 1 and self.terrain != "bumps":
             raise ValueError(f"terrains={self.terrains} needs terrain 'bumps' (a plane has one field)")
+        if self.family not in FAMILIES:
+            raise ValueError(f"family must be one of {list(FAMILIES)}, got {self.family!r}")
         spec = self.worm_spec()
         if self.steer and not spec.yaw_muscles:
             raise ValueError("steer needs yaw joints to steer with (joints 'pitch-yaw')")
@@ -236,12 +242,22 @@ class TrainConfig:
         return make_terrain(kind, slope, self.bump_height, self.bump_width, self.bump_density, self.terrain_seed)
 
     def worm_spec(self) -> WormSpec:
-        """The worm of ``joints``: the original (``"pitch"``) or :meth:`WormSpec.pitch_yaw`."""
+        """The worm of ``joints``: the original (``"pitch"``) or :meth:`WormSpec.pitch_yaw`;
+        families other than ``"muscles"`` give every joint its own muscle (pitch-yaw: 5 pitch
+        and 4 yaw muscles)."""
+        per_joint = self.family != "muscles"
         if self.joints == "pitch":
-            return WormSpec()
+            return WormSpec(n_muscles=WormSpec().n_segments - 1) if per_joint else WormSpec()
         if self.joints == "pitch-yaw":
-            return WormSpec.pitch_yaw()
+            return WormSpec.pitch_yaw(5, 4) if per_joint else WormSpec.pitch_yaw()
         raise ValueError(f"joints must be 'pitch' or 'pitch-yaw', got {self.joints!r}")
+
+    def layout(self, spec: WormSpec | None = None) -> ControllerLayout:
+        """The controller layout of ``family`` on ``spec`` (default :meth:`worm_spec`)."""
+        spec = self.worm_spec() if spec is None else spec
+        steer = spec.yaw_muscles if self.steer else ()
+        return ControllerLayout(n_muscles=spec.n_muscles, n_nodes=self.n_nodes, steer_muscles=steer,
+                                wave=self.family == "wave")
 
     @property
     def slopes(self) -> tuple[float, ...]:
@@ -312,7 +328,7 @@ class TrainConfig:
 _LATER_FIELDS = {
     **{f.name: f.default for f in dataclasses.fields(TrainConfig)
        if f.name in ("terrain", "bump_height", "bump_width", "bump_density", "terrains", "terrain_seed",
-                     "joints", "steer", "heading_deg", "heading_penalty", "sigma0")},
+                     "joints", "steer", "heading_deg", "heading_penalty", "sigma0", "family")},
     "common_nudges": False,  # runs before it nudged every candidate independently
 }
 """Fields added after run folders were first written → the value those runs had (``config.json``
@@ -325,8 +341,7 @@ class Trainer:
     def __init__(self, config: TrainConfig, spec: WormSpec | None = None):
         self.config = config
         self.spec = config.worm_spec() if spec is None else spec
-        steer = self.spec.yaw_muscles if config.steer else ()
-        self.layout = ControllerLayout(n_muscles=self.spec.n_muscles, n_nodes=config.n_nodes, steer_muscles=steer)
+        self.layout = config.layout(self.spec)
         self.objective = config.objective()
         self.n_steps = horizon_steps(self.objective, config.dt)
         lo, hi = self.layout.bounds()

@@ -60,7 +60,7 @@ def test_help_defaults_equal_their_sources():
     from snakejax.physics.simulate import DEFAULT_DT
     from snakejax.search.anneal import ALL_STRATEGIES
     from snakejax.task import evaluate
-    from snakejax.train import AGGREGATES, TrainConfig
+    from snakejax.train import AGGREGATES, FAMILIES, TrainConfig
 
     assert defaults.TRAIN == dataclasses.asdict(TrainConfig())
     assert defaults.DEFAULT_DT == DEFAULT_DT == evaluate.DEFAULT_DT
@@ -70,6 +70,7 @@ def test_help_defaults_equal_their_sources():
     assert defaults.TERRAIN_KINDS == terrain.TERRAIN_KINDS
     assert defaults.PRESETS == tuple(PRESETS)
     assert defaults.STRATEGIES == ALL_STRATEGIES and defaults.AGGREGATES == AGGREGATES
+    assert defaults.FAMILIES == FAMILIES
 
 
 @pytest.mark.parametrize("command", ["train", "evaluate", "animate", "demo"])

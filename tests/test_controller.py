@@ -208,3 +208,48 @@ def test_batch_last_controllers_equal_one_at_a_time():
         one = layout.unflatten(thetas[i])
         np.testing.assert_allclose(batch[:, i], one.joint_torques(mm, t[i]), rtol=1e-6, atol=1e-5)
         np.testing.assert_allclose(one.joint_torques(mm, t[i]), mm @ one.muscle_torques(t[i]), rtol=1e-6, atol=1e-5)
+
+
+def test_wave_family_plays_one_profile_with_a_lag_per_muscle(tmp_path):
+    """The travelling-wave layout: N shared weights, T, λ; muscle k's torque is muscle 0's
+    delayed by k·λ periods; flat ↔ structured round trip; version-3 files round trip; a
+    version-2 file naming a family is refused."""
+    lay = ControllerLayout(n_muscles=9, n_nodes=5, wave=True)
+    assert lay.n_params == 5 + 2 and lay.family == "wave" and lay.names()[-2:] == ["period", "lag"]
+    lo, hi = lay.bounds()
+    np.testing.assert_array_equal(lo[-1:], [0.0]) and np.testing.assert_array_equal(hi[-1:], [1.0])
+    theta = np.array([0.1, 0.9, 0.4, 0.7, 0.2, 0.6, 0.13])
+    ctrl = lay.unflatten(jnp.asarray(theta))
+    np.testing.assert_allclose(lay.flatten(ctrl), theta, rtol=1e-6)
+    T, lag = theta[-2], theta[-1]
+    t = np.linspace(0.0, 2.0, 37)
+    tau = np.asarray(jax.vmap(ctrl.muscle_torques)(jnp.asarray(t)))  # (37, 9)
+    for k in range(9):
+        delayed = np.asarray(jax.vmap(ctrl.muscle_torques)(jnp.asarray(t - k * lag * T)))[:, 0]
+        np.testing.assert_allclose(tau[:, k], delayed, atol=1e-4)
+    assert not np.allclose(tau[:, 0], tau[:, 1])
+    with pytest.raises(ValueError, match="wave of 5 nodes"):
+        lay.validate(np.zeros(8))
+    spec = sj.WormSpec(n_muscles=9)
+    d = controller_to_dict(theta, lay, spec, name="w")
+    assert d["version"] == 3 and d["family"] == "wave"
+    back = controller_from_dict(json.loads(json.dumps(d)))
+    assert back.layout == lay and np.array_equal(back.params, theta)
+    with pytest.raises(ValueError, match="needs version 3"):
+        controller_from_dict({**d, "version": 2})
+    with pytest.raises(ValueError, match="'family' must be one of"):
+        controller_from_dict({**d, "family": "spline"})
+
+
+def test_wave_and_per_joint_families_score_alike_on_both_engines():
+    """Both engines run the new families (the kernel lowers them from the same rollout)."""
+    cfg = sj.ObjectiveConfig(gait=sj.GaitConfig(march_time=0.4, max_pause=0.2), n_cycles=1)
+    spec = sj.WormSpec(n_muscles=9)
+    rng = np.random.default_rng(0)
+    for lay in (ControllerLayout(n_muscles=9, wave=True), ControllerLayout(n_muscles=9)):
+        lo, hi = lay.bounds()
+        theta = lo + (hi - lo) * rng.uniform(size=(3, lay.n_params))
+        a, b = (sj.evaluate(theta, spec=spec, layout=lay, config=cfg, dtype="float64", engine=e)
+                for e in ("jax", "auto"))
+        np.testing.assert_allclose(np.asarray(a.score), np.asarray(b.score), rtol=1e-9, atol=1e-12)
+        assert np.asarray(a.valid).all()

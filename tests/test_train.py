@@ -361,3 +361,23 @@ def test_evolution_strategies_train_and_extend_exactly(tmp_path, strategy):
     assert a["params"] == b["params"]
     summary = json.loads((full / "summary.json").read_text())
     assert summary["config"]["strategy"] == strategy and summary["expected"]["copies"] == 2
+
+
+@pytest.mark.parametrize("family", ["joints", "wave"])
+def test_controller_families_train_to_a_file_that_scores_as_trained(tmp_path, family):
+    """--family joints (a muscle per joint) and wave (a shared profile with a lag per joint):
+    the run's controller file has the family's layout and scores what the re-score calls its
+    nominal."""
+    import snakejax as sj
+
+    run = tmp_path / family
+    assert main(["train", *TINY[:4], "--iterations", "2", "--march-time", "0.4", "--max-pause", "0.2", "--cycles", "1",
+                 "--family", family, "--replicas", "2", "--rescore", "2", "--no-figures", "--json", "--out",
+                 str(run)]) == 0
+    saved = sj.load_controller(run / "best_controller.json")
+    assert saved.spec.n_muscles == 9 and saved.layout.wave == (family == "wave")
+    assert saved.layout.n_params == (9 + 2 if family == "wave" else 9 * 9 + 1)
+    summary = json.loads((run / "summary.json").read_text())
+    cfg = sj.ObjectiveConfig(gait=sj.GaitConfig(march_time=0.4, max_pause=0.2), n_cycles=1)
+    score = sj.evaluate(saved.params[None], spec=saved.spec, layout=saved.layout, config=cfg).score
+    assert float(np.asarray(score)[0]) == summary["expected"]["nominal"]

@@ -13,6 +13,7 @@ TERRAIN_KINDS = ("flat", "slope", "bumps")  # snakejax.model.terrain.TERRAIN_KIN
 PRESETS = ("lee2009",)  # snakejax.control.controller.PRESETS
 STRATEGIES = ("restart", "metropolis", "cma-es", "snes")  # snakejax.search.anneal.ALL_STRATEGIES
 AGGREGATES = ("mean", "min")  # snakejax.train.AGGREGATES
+FAMILIES = ("muscles", "joints", "wave")  # snakejax.train.FAMILIES
 
 TRAIN = {  # dataclasses.asdict(snakejax.train.TrainConfig())
     "strategy": "restart",
@@ -46,6 +47,7 @@ TRAIN = {  # dataclasses.asdict(snakejax.train.TrainConfig())
     "terrains": 1,
     "terrain_seed": 0,
     "joints": "pitch",
+    "family": "muscles",
     "steer": False,
     "heading_deg": 0.0,
     "heading_penalty": 0.0,

@@ -12,7 +12,7 @@ import json
 import math
 import pathlib
 
-from .defaults import AGGREGATES, FRICTION, STRATEGIES, TRAIN
+from .defaults import AGGREGATES, FAMILIES, FRICTION, STRATEGIES, TRAIN
 from .options import (
     add_terrain_arguments,
     check_out_folder,
@@ -25,6 +25,7 @@ from .options import (
 # flag dest -> TrainConfig field, for the flags that map one to one
 FIELDS = {
     "population": "population", "iterations": "iterations", "seed": "seed", "joints": "joints", "steer": "steer",
+    "family": "family",
     "heading_penalty": "heading_penalty", "aggregate": "aggregate", "friction": "friction", "dt": "dt",
     "strategy": "strategy", "neighbour_scale": "neighbour_scale", "cooling": "cooling", "replicas": "replicas",
     "replica_noise": "replica_noise", "march_time": "march_time", "max_pause": "max_pause", "cycles": "n_cycles",
@@ -48,6 +49,10 @@ def add_arguments(p):
     p.add_argument("--joints", choices=("pitch", "pitch-yaw"), default=None,
                    help="hinge pattern: the original's pitch-only worm, or alternating pitch/yaw (2 yaw muscles) "
                         f"(default {d['joints']})")
+    p.add_argument("--family", choices=FAMILIES, default=None,
+                   help="controller family: the original's 3 muscles x N tents + period; one muscle per joint "
+                        "x N tents + period; a travelling wave (one profile, a phase lag per joint, period) "
+                        f"(default {d['family']})")
     p.add_argument("--steer", action="store_true", default=None,
                    help="closed-loop steering: heading feedback on the yaw muscles, gains learned (needs pitch-yaw; "
                         "default off)")

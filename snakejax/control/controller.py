@@ -24,6 +24,16 @@ Flat parameter layout (``n_params = n_muscles·N + 1``, 28 for the default N = 9
 
 i.e. muscle-major weights, then the period in seconds.
 
+**Controller families** (``snakejax train --family``): the original's (3 muscles, each N tents, one
+period: ``muscles``); one muscle per joint (``joints``: ``WormSpec(n_muscles=9)``, 9·N + 1
+numbers); and a travelling wave (``wave``, :attr:`ControllerLayout.wave`): one shared profile of
+N tent weights, every muscle k playing it with a phase lag of k·λ cycles,
+
+    τ_k(t) = A · Σ_j (w_j − ½) · B_j(t/T − k·λ),   λ ∈ [0, 1],
+
+N + 2 numbers ``[w_0 … w_(N−1), T, λ]`` — on one muscle per joint, a wave running down the body
+at λ cycles per joint.
+
 **Steering** (``ControllerLayout.steer_muscles``, a closed-loop family for worms with yaw
 joints): one gain ``g_k`` per steering muscle is appended after the period, and during a
 march those muscles add heading feedback to their tent torque,
@@ -111,13 +121,20 @@ class TentController(eqx.Module):
     steer_gain: Float[Array, " ns *batch"] | None = None
     steer_muscles: tuple[int, ...] = eqx.field(static=True, default=())
     heading: float = eqx.field(static=True, default=0.0)
+    lag: Float[Array, " *batch"] | None = None
 
     def muscle_torques(self, t: Float[ArrayLike, " *batch"], kin=None) -> Float[Array, " nm *batch"]:
-        """τ_k(t) = A Σ_j (w_kj − ½) B_j(t/T), shape (n_muscles, *batch), torque units, plus the
-        steering feedback on the steering muscles when ``kin`` (the kinematics) is given."""
+        """τ_k(t) = A Σ_j (w_kj − ½) B_j(t/T − k·λ), shape (n_muscles, *batch), torque units
+        (λ = ``lag``, cycles per muscle, 0 when None), plus the steering feedback on the
+        steering muscles when ``kin`` (the kinematics) is given."""
         t = jnp.asarray(t, self.weights.dtype)
-        basis = tent_basis(t / self.period, self.weights.shape[1])  # (N, *batch)
-        tau = self.amplitude * lead_reduce(jnp.add, (self.weights - 0.5) * basis[None], (1,))
+        nm, n = self.weights.shape[:2]
+        if self.lag is None:
+            basis = tent_basis(t / self.period, n)[None]  # (1, N, *batch)
+        else:  # one phase per muscle: (nm, N, *batch)
+            phase = [t / self.period - k * self.lag for k in range(nm)]
+            basis = jnp.stack([tent_basis(ph, n) for ph in phase])
+        tau = self.amplitude * lead_reduce(jnp.add, (self.weights - 0.5) * basis, (1,))
         if not self.steer_muscles or kin is None:
             return tau
         err = heading_error(body_direction(kin), self.heading)
@@ -154,6 +171,8 @@ class ControllerLayout:
         steer_muscles: muscles with heading feedback, one gain each after the period
             (default none: the original's open-loop layout); usually ``WormSpec.yaw_muscles``.
         steer_gain_max: gain bound (per rad), default :data:`STEER_GAIN_MAX`.
+        wave: the travelling-wave family: one profile of ``n_nodes`` weights shared by all
+            muscles, and a phase lag λ ∈ [0, 1] cycles per muscle after the period.
     """
 
     n_muscles: int = 3
@@ -163,6 +182,7 @@ class ControllerLayout:
     amplitude: float = AMPLITUDE
     steer_muscles: tuple[int, ...] = ()
     steer_gain_max: float = STEER_GAIN_MAX
+    wave: bool = False
 
     def __post_init__(self):
         for name in ("n_muscles", "n_nodes"):
@@ -189,8 +209,14 @@ class ControllerLayout:
             raise ValueError(f"ControllerLayout.steer_gain_max must be positive, got {self.steer_gain_max!r}")
 
     @property
+    def family(self) -> str:
+        """``"wave"`` for the travelling-wave layout, else ``"tents"`` (one profile per muscle)."""
+        return "wave" if self.wave else "tents"
+
+    @property
     def n_weights(self) -> int:
-        return self.n_muscles * self.n_nodes
+        """Tent weights: one profile per muscle, or one shared (``wave``)."""
+        return self.n_nodes if self.wave else self.n_muscles * self.n_nodes
 
     @property
     def n_steer(self) -> int:
@@ -203,21 +229,25 @@ class ControllerLayout:
 
     @property
     def n_params(self) -> int:
-        """Length of the flat vector: ``n_muscles·n_nodes + 1 + n_steer``."""
-        return self.n_weights + 1 + self.n_steer
+        """Length of the flat vector: ``n_weights + 1 (+ 1 lag for a wave) + n_steer``."""
+        return self.n_weights + 1 + int(self.wave) + self.n_steer
 
     def bounds(self) -> tuple[np.ndarray, np.ndarray]:
         """``(lower, upper)``, each (n_params,): weights in [0, 1], period in [period_min,
-        period_max], steering gains in ``[−steer_gain_max, steer_gain_max]``."""
+        period_max], a wave's lag in [0, 1] cycles, steering gains in ``[−steer_gain_max,
+        steer_gain_max]``."""
         g = np.full(self.n_steer, self.steer_gain_max)
-        lo = np.concatenate([np.zeros(self.n_weights), [self.period_min], -g])
-        hi = np.concatenate([np.ones(self.n_weights), [self.period_max], g])
+        lag = ([0.0], [1.0]) if self.wave else ([], [])
+        lo = np.concatenate([np.zeros(self.n_weights), [self.period_min], lag[0], -g])
+        hi = np.concatenate([np.ones(self.n_weights), [self.period_max], lag[1], g])
         return lo, hi
 
     def names(self) -> list[str]:
-        """Human-readable name of each flat entry (``w[k,j]``, ``period``, ``gain[k]``)."""
-        return ([f"w[{k},{j}]" for k in range(self.n_muscles) for j in range(self.n_nodes)] + ["period"]
-                + [f"gain[{k}]" for k in self.steer_muscles])
+        """Human-readable name of each flat entry (``w[k,j]`` or a wave's ``w[j]``, ``period``,
+        ``lag``, ``gain[k]``)."""
+        w = ([f"w[{j}]" for j in range(self.n_nodes)] if self.wave
+             else [f"w[{k},{j}]" for k in range(self.n_muscles) for j in range(self.n_nodes)])
+        return w + ["period"] + (["lag"] if self.wave else []) + [f"gain[{k}]" for k in self.steer_muscles]
 
     # -- boundary checks (concrete values only) ------------------------------------------
     def validate(self, theta: ArrayLike) -> np.ndarray:
@@ -231,7 +261,8 @@ class ControllerLayout:
         if arr.ndim not in (1, 2) or arr.shape[-1] != self.n_params:
             raise ValueError(
                 f"controller parameters must have shape ({self.n_params},) or (B, {self.n_params}) "
-                f"for {self.n_muscles} muscles x {self.n_nodes} nodes + period"
+                + (f"for a wave of {self.n_nodes} nodes + period + lag" if self.wave
+                   else f"for {self.n_muscles} muscles x {self.n_nodes} nodes + period")
                 + (f" + {self.n_steer} steering gains" if self.n_steer else "") + f", got {arr.shape}"
             )
         flat = arr.reshape(-1, self.n_params)
@@ -259,11 +290,17 @@ class ControllerLayout:
         if theta.ndim < 1 or theta.shape[-1] != self.n_params:
             raise ValueError(f"unflatten expects shape (*batch, {self.n_params}), got {theta.shape}")
         batch = theta.shape[:-1]
-        w = theta[..., : self.n_weights].reshape(batch + (self.n_muscles, self.n_nodes))
-        w = jnp.moveaxis(w, (-2, -1), (0, 1))
-        gains = jnp.moveaxis(theta[..., self.n_weights + 1:], -1, 0) if self.n_steer else None
+        if self.wave:  # the shared profile, every muscle
+            w = jnp.moveaxis(theta[..., : self.n_nodes], -1, 0)
+            w = jnp.broadcast_to(w[None], (self.n_muscles,) + w.shape)
+        else:
+            w = theta[..., : self.n_weights].reshape(batch + (self.n_muscles, self.n_nodes))
+            w = jnp.moveaxis(w, (-2, -1), (0, 1))
+        first_gain = self.n_weights + 1 + int(self.wave)
+        gains = jnp.moveaxis(theta[..., first_gain:], -1, 0) if self.n_steer else None
+        lag = theta[..., self.n_weights + 1] if self.wave else None
         return TentController(weights=w, period=theta[..., self.n_weights], amplitude=self.amplitude,
-                              steer_gain=gains, steer_muscles=self.steer_muscles, heading=float(heading))
+                              steer_gain=gains, steer_muscles=self.steer_muscles, heading=float(heading), lag=lag)
 
     def flatten(self, controller: TentController) -> Float[Array, " *batch P"]:
         """:class:`TentController` → flat (*batch, n_params)."""
@@ -273,8 +310,14 @@ class ControllerLayout:
                 f"controller weights must have shape ({self.n_muscles}, {self.n_nodes}, *batch), got {w.shape}"
             )
         batch = w.shape[2:]
-        flat = jnp.moveaxis(w, (0, 1), (-2, -1)).reshape(batch + (self.n_weights,))
-        parts = [flat, jnp.asarray(controller.period)[..., None]]
+        if self.wave:
+            if controller.lag is None:
+                raise ValueError("a wave layout needs the controller's phase lag")
+            parts = [jnp.moveaxis(w[0], 0, -1), jnp.asarray(controller.period)[..., None],
+                     jnp.asarray(controller.lag)[..., None]]
+        else:
+            flat = jnp.moveaxis(w, (0, 1), (-2, -1)).reshape(batch + (self.n_weights,))
+            parts = [flat, jnp.asarray(controller.period)[..., None]]
         if self.n_steer:
             if controller.steer_gain is None or controller.steer_gain.shape[0] != self.n_steer:
                 raise ValueError(f"controller needs {self.n_steer} steering gains (ns, *batch)")

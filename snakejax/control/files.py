@@ -1,10 +1,10 @@
 """Controller files: JSON holding a flat parameter vector, its layout and the worm it was learned for.
 
-Format (``"format": "snakejax.controller"``, ``"version": 2``)::
+Format (``"format": "snakejax.controller"``, ``"version": 3``)::
 
     {
       "format": "snakejax.controller",
-      "version": 2,
+      "version": 3,
       "name": "lee2009",                     # optional label
       "n_nodes": 9,                          # N, tent functions per muscle
       "n_muscles": 3,
@@ -13,11 +13,14 @@ Format (``"format": "snakejax.controller"``, ``"version": 2``)::
       "amplitude": 80.0,                     # torque units
       "steer_muscles": [],                   # muscles with heading feedback (version 2)
       "steer_gain_max": 5.0,                 # per rad (version 2)
-      "params": [w_00, ..., w_28, T, g...],  # n_muscles*N + 1 + n_steer numbers (snakejax.control.controller)
+      "family": "tents",                     # "tents" or "wave" (version 3)
+      "params": [w_00, ..., w_28, T, g...],  # n_muscles*N + 1 + n_steer numbers (snakejax.control.controller);
+                                             # a wave: N weights, T, lag, g...
       "spec": {"n_segments": 10, ...}        # the WormSpec fields it was learned for
     }
 
-Version 1 files (no steering fields) still load, to the same controller and the same score.
+Version 1 files (no steering fields) and version 2 files (no family: tents) still load, to the
+same controller and the same score.
 
 :func:`load_controller` raises ``FileNotFoundError`` for a missing file and ``ValueError``
 naming the problem for anything else (not JSON, wrong format, missing or inconsistent
@@ -37,8 +40,9 @@ from ..model.spec import WormSpec
 from .controller import PRESETS, ControllerLayout
 
 FORMAT = "snakejax.controller"
-VERSION = 2
-READABLE_VERSIONS = (1, 2)
+VERSION = 3
+READABLE_VERSIONS = (1, 2, 3)
+FAMILIES = ("tents", "wave")
 
 
 @dataclasses.dataclass(frozen=True, eq=False)
@@ -112,6 +116,7 @@ def controller_to_dict(
         "amplitude": layout.amplitude,
         "steer_muscles": list(layout.steer_muscles),
         "steer_gain_max": layout.steer_gain_max,
+        "family": layout.family,
         "params": [float(x) for x in theta],
         "spec": spec_to_dict(spec),
     }
@@ -160,6 +165,11 @@ def controller_from_dict(d, where: str = "controller") -> SavedController:
         )
     if version == 1 and ("steer_muscles" in d or "steer_gain_max" in d):
         raise ValueError(f"{where}: steering fields need version 2")
+    if version < 3 and "family" in d:
+        raise ValueError(f"{where}: the 'family' field needs version 3")
+    family = d.get("family", "tents")
+    if family not in FAMILIES:
+        raise ValueError(f"{where}: 'family' must be one of {list(FAMILIES)}, got {family!r}")
     n_nodes = _integer(d, "n_nodes", where)
     n_muscles = _integer(d, "n_muscles", where)
     period = _number(d, "period", where)
@@ -180,6 +190,7 @@ def controller_from_dict(d, where: str = "controller") -> SavedController:
             amplitude=amplitude,
             steer_muscles=tuple(steer),
             steer_gain_max=gain_max,
+            wave=family == "wave",
         )
     except (TypeError, ValueError) as e:
         raise ValueError(f"{where}: {e}") from None
@@ -191,7 +202,8 @@ def controller_from_dict(d, where: str = "controller") -> SavedController:
         raise ValueError(f"{where}: 'params' must be a list of {layout.n_params} numbers")
     if len(params) != layout.n_params:
         raise ValueError(
-            f"{where}: 'params' has {len(params)} numbers, expected n_muscles*n_nodes + 1"
+            f"{where}: 'params' has {len(params)} numbers, expected "
+            + ("n_nodes + 2" if layout.wave else "n_muscles*n_nodes + 1")
             + (" + n_steer" if layout.n_steer else "") + f" = {layout.n_params}"
         )
     if any(isinstance(x, bool) or not isinstance(x, (int, float)) for x in params):
