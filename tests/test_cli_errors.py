@@ -65,6 +65,7 @@ def test_help_defaults_equal_their_sources():
     assert defaults.TRAIN == dataclasses.asdict(TrainConfig())
     assert defaults.DEFAULT_DT == DEFAULT_DT == evaluate.DEFAULT_DT
     assert defaults.FRICTION == float(ContactParams().friction)
+    assert defaults.STIFFNESS == float(ContactParams().stiffness)
     assert (defaults.BUMP_HEIGHT, defaults.BUMP_WIDTH, defaults.BUMP_DENSITY) == (
         terrain.BUMP_HEIGHT, terrain.BUMP_WIDTH, terrain.BUMP_DENSITY)
     assert defaults.TERRAIN_KINDS == terrain.TERRAIN_KINDS

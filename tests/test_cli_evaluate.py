@@ -2,6 +2,8 @@
 
 import json
 
+import numpy as np
+
 import pytest
 
 from snakejax.cli import main
@@ -41,6 +43,14 @@ def test_evaluate_preset_json_text_and_file(capsys, tmp_path):
     assert rc == 0 and nud["score"] == res["score"] and nd["count"] == 3 and nd["scale"] == 1e-6
     assert nd["blew_up"] == 0 and nd["min"] <= nd["median"] <= nd["max"] and nd["std"] >= 0
 
+    # Twice the contact stiffness is another model: reported, and scored through ContactParams.
+    rc, stiff = _json(capsys, ["evaluate", "lee2009", "--stiffness", "10000", "--json"])
+    import snakejax as sj
+
+    direct = sj.evaluate(lee2009(), contact=sj.ContactParams(stiffness=1e4))
+    assert rc == 0 and stiff["stiffness"] == 1e4 and res["stiffness"] == 5e3
+    assert stiff["score"] == float(np.asarray(direct.score)) != res["score"]
+
 
 def test_devices_flag_errors_are_named(capsys):
     assert main(["--devices", "0", "evaluate", "--controller", "lee2009"]) == 2
@@ -58,6 +68,7 @@ def test_evaluate_bad_input(capsys, tmp_path):
         (["--controller", "lee2009", "--friction", "-1"], "--friction"),
         (["--controller", "lee2009", "--nudges", "-2"], "--nudges"),
         (["--controller", "lee2009", "--nudges", "2", "--nudge-scale", "nan"], "--nudge-scale"),
+        (["--controller", "lee2009", "--stiffness", "0"], "--stiffness must be positive"),
     ]:
         assert main(["evaluate", *argv, "--json"]) == 2
         captured = capsys.readouterr()

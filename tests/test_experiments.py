@@ -190,3 +190,32 @@ def test_dt_study_quick_writes_the_comparison(tmp_path):
         _png(tmp_path / name)
     info = json.loads((tmp_path / "summary.json").read_text())
     assert info["mode"] == "quick" and info["reference_dt"] == 0.0005 and info["tolerance"] == 0.05
+
+
+def test_expected_speed_budgets_are_spaced_by_root_ten_and_end_at_the_budget():
+    sys.path.insert(0, str(ROOT / "experiments"))
+    import expected_speed
+
+    assert expected_speed.budgets(20000) == [1000, 3162, 10000, 20000]
+    assert expected_speed.budgets(1000) == [1000] and expected_speed.budgets(500) == [500]
+    with pytest.raises(SystemExit, match="--budget"):
+        expected_speed.budgets(0)
+    with pytest.raises(SystemExit, match="unknown 'annealing'"):
+        expected_speed.main(["--strategies", "annealing", "--out", "/nonexistent/x"])
+
+
+@pytest.mark.slow  # ~1.5 min: 16 tiny searches
+def test_expected_speed_quick_writes_curves_and_resumes(tmp_path):
+    _run("expected_speed.py", "--out", str(tmp_path))
+    rows = _rows(tmp_path / "expected_speed.csv")
+    # 2 cases x 2 strategies x 2 families x 2 seeds, each re-scored at budgets 100, 316, 400
+    assert len(rows) == 2 * 2 * 2 * 2 * 3
+    for r in rows:
+        assert int(r["rollouts"]) >= int(r["budget"]) and int(r["valid_copies"]) <= 3
+        assert math.isfinite(_num(r["expected"])) and _num(r["expected_se"]) >= 0
+    summary = _rows(tmp_path / "expected_speed_summary.csv")
+    assert len(summary) == 2 * 2 * 2 * 3 and all(r["runs"] == "2" for r in summary)
+    _png(tmp_path / "expected_speed.png")
+    before = (tmp_path / "expected_speed.csv").read_text()
+    out = _run("expected_speed.py", "--out", str(tmp_path))  # every run is done: nothing is redone
+    assert "seed" not in out and (tmp_path / "expected_speed.csv").read_text() == before

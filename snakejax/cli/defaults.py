@@ -8,6 +8,7 @@ from __future__ import annotations
 
 DEFAULT_DT = 2e-3  # snakejax.physics.simulate.DEFAULT_DT (= snakejax.task.evaluate.DEFAULT_DT)
 FRICTION = 1.0  # snakejax.model.system.ContactParams().friction
+STIFFNESS = 5.0e3  # snakejax.model.system.ContactParams().stiffness
 BUMP_HEIGHT, BUMP_WIDTH, BUMP_DENSITY = 0.05, 0.5, 0.5  # snakejax.model.terrain
 TERRAIN_KINDS = ("flat", "slope", "bumps")  # snakejax.model.terrain.TERRAIN_KINDS
 PRESETS = ("lee2009",)  # snakejax.control.controller.PRESETS

@@ -30,7 +30,7 @@ import math
 
 import numpy as np
 
-from .defaults import DEFAULT_DT, FRICTION
+from .defaults import DEFAULT_DT, FRICTION, STIFFNESS
 from .options import (
     add_controller_argument,
     add_terrain_arguments,
@@ -47,6 +47,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     add_terrain_arguments(parser)
     parser.add_argument("--friction", type=float, default=None, help=f"Coulomb friction coefficient (default {FRICTION:g})")
     parser.add_argument("--dt", type=float, default=DEFAULT_DT, help=f"simulation step in s (default {DEFAULT_DT:g})")
+    parser.add_argument("--stiffness", type=float, default=None,
+                        help=f"ground contact stiffness per point (normal and tangential) (default {STIFFNESS:g})")
     parser.add_argument("--nudges", type=int, default=0,
                         help="also score K nudged copies and report their spread (chaos; default 0)")
     parser.add_argument("--nudge-scale", type=float, default=1e-6,
@@ -78,10 +80,14 @@ def run(args: argparse.Namespace) -> int:
         raise ValueError(f"--nudges must be >= 0, got {args.nudges}")
     if not (math.isfinite(args.nudge_scale) and args.nudge_scale > 0):
         raise ValueError(f"--nudge-scale must be positive and finite, got {plain(args.nudge_scale)}")
+    if args.stiffness is not None and not (math.isfinite(args.stiffness) and args.stiffness > 0):
+        raise ValueError(f"--stiffness must be positive and finite, got {plain(args.stiffness)}")
     friction = float(ContactParams().friction) if args.friction is None else args.friction
+    stiffness = float(ContactParams().stiffness) if args.stiffness is None else args.stiffness
     config = ObjectiveConfig(heading=heading_from_args(args))
     K = args.terrains
-    ground = dict(terrain=terrain, terrains=K, friction=friction, dt=args.dt, config=config)
+    ground = dict(terrain=terrain, terrains=K, friction=friction, dt=args.dt, config=config,
+                  contact=ContactParams(stiffness=stiffness, friction=friction))
     outcome = evaluate(saved.params, spec=saved.spec, layout=saved.layout, **ground)
     recs = as_records(outcome) if K > 1 else as_records(outcome)[:1]
     rec = _mean_record(recs)
@@ -91,6 +97,7 @@ def run(args: argparse.Namespace) -> int:
         "heading_deg": args.heading,
         "slope": args.slope,
         "friction": friction,
+        "stiffness": stiffness,
         "dt": args.dt,
         "n_steps": horizon_steps(config, args.dt),
         "score": rec["score"],
