@@ -120,7 +120,7 @@ def plot(summary: list[dict], path):
     fig, axes = plt.subplots(1, len(cases), figsize=(6.4 * len(cases), 4.4), squeeze=False)
     styles = {"muscles": "-", "joints": "--", "wave": ":"}
     colours = {"restart": "C0", "metropolis": "C1", "cma-es": "C2", "snes": "C3"}
-    for ax, case in zip(axes[0], cases):
+    for ax, case in zip(axes[0], cases, strict=True):
         for key in sorted({(s["strategy"], s["family"]) for s in summary if s["case"] == case}):
             rs = sorted((s for s in summary if s["case"] == case and (s["strategy"], s["family"]) == key),
                         key=lambda s: s["budget"])
