@@ -209,12 +209,16 @@ def train_robust(
     neighbour_scale=0.05,
     figures=True,
     log=print,
+    replicas=4,
+    rescore=16,
 ) -> pathlib.Path:
     """Train (or resume, or reuse) the slope-robust controller in run folder ``out``.
 
     Calls :func:`snakejax.train.train` with ``slope=slopes[0]``, ``extra_slopes=slopes[1:]``.
     ``cooling`` defaults to 0.9 rather than the original's 0.99: over a dozen iterations 0.99
-    keeps the restart probability r near 0.9, i.e. nearly pure random search.  Returns the path of its ``best_controller.json``.
+    keeps the restart probability r near 0.9, i.e. nearly pure random search.  ``replicas`` and
+    ``rescore`` are ``snakejax train``'s (the expected-speed objective, re-scored on fresh copies).
+    Returns the path of its ``best_controller.json``.
 
     Raises:
         SystemExit: ``out`` holds a run with other settings.
@@ -232,6 +236,8 @@ def train_robust(
         dt=dt,
         cooling=cooling,
         neighbour_scale=neighbour_scale,
+        replicas=replicas,
+        rescore=rescore,
         **timing,
     )
     out = pathlib.Path(out)
@@ -310,6 +316,8 @@ def main(argv=None) -> int:
             cooling=args.cooling,
             neighbour_scale=args.neighbour_scale,
             figures=args.robust_figures,
+            replicas=1 if args.quick else 4,
+            rescore=2 if args.quick else 16,
         )
         items = [i for i in items if not i.startswith("slope=")] + [f"slope={robust_path}"]
     controllers = common.controllers_from_args(items)
