@@ -183,6 +183,7 @@ class TrainConfig:
     steer: bool = False
     heading_deg: float = 0.0
     heading_penalty: float = 0.0
+    model_variants: bool = False
 
     def __post_init__(self):
         # numpy / JAX scalars become the Python numbers config.json holds
@@ -235,6 +236,14 @@ class TrainConfig:
             raise ValueError("steer needs yaw joints to steer with (joints 'pitch-yaw')")
         if not math.isfinite(self.heading_deg):
             raise ValueError(f"heading_deg must be finite, got {self.heading_deg}")
+
+    def models(self) -> tuple[tuple[float, float], ...]:
+        """The (dt, contact stiffness) pairs every copy is scored with: the model, and with
+        ``model_variants`` also half the step and twice the stiffness (their mean is the score:
+        a gait cannot profit from the discretisation or the contact spring)."""
+        k = float(ContactParams().stiffness)
+        base = ((self.dt, k),)
+        return base + ((self.dt / 2, k), (self.dt, 2 * k)) if self.model_variants else base
 
     def terrain_for(self, slope: float):
         """The terrain of one training slope (seeded bumps start at ``terrain_seed``)."""
@@ -328,7 +337,7 @@ class TrainConfig:
 _LATER_FIELDS = {
     **{f.name: f.default for f in dataclasses.fields(TrainConfig)
        if f.name in ("terrain", "bump_height", "bump_width", "bump_density", "terrains", "terrain_seed",
-                     "joints", "steer", "heading_deg", "heading_penalty", "sigma0", "family")},
+                     "joints", "steer", "heading_deg", "heading_penalty", "sigma0", "family", "model_variants")},
     "common_nudges": False,  # runs before it nudged every candidate independently
 }
 """Fields added after run folders were first written → the value those runs had (``config.json``
@@ -344,6 +353,7 @@ class Trainer:
         self.layout = config.layout(self.spec)
         self.objective = config.objective()
         self.n_steps = horizon_steps(self.objective, config.dt)
+        self.model_steps = tuple(horizon_steps(self.objective, dt) for dt, _ in config.models())
         lo, hi = self.layout.bounds()
         f = jnp.dtype(config.dtype)
         self.strategy = anneal.make_strategy(config.strategy, jnp.asarray(lo, f), jnp.asarray(hi, f),
@@ -358,8 +368,8 @@ class Trainer:
 
     @property
     def steps_per_candidate(self) -> int:
-        """Simulated steps spent on one candidate: horizon × replicas × slopes × terrains."""
-        return self.n_steps * self.config.replicas * len(self.config.slopes) * self.config.terrains
+        """Simulated steps spent on one candidate: horizons of the models × replicas × slopes × terrains."""
+        return sum(self.model_steps) * self.config.replicas * len(self.config.slopes) * self.config.terrains
 
     def init_state(self) -> anneal.AnnealState:
         return self.strategy.init(anneal.init_key(self.key), self.acfg)
@@ -402,27 +412,32 @@ class Trainer:
         return np.clip(theta[None] + self.config.replica_noise * (hi - lo) * z, lo, hi)
 
     def score_copies(self, theta: np.ndarray):
-        """One score per row of ``theta`` (n, P): aggregated over the slopes and the terrains;
-        returns (scores (n,), valid (n,))."""
+        """One score per row of ``theta`` (n, P): the mean over the terrains and the models
+        (:meth:`TrainConfig.models`), aggregated over the slopes; returns (scores (n,), valid (n,))."""
         scores, valid = [], []
         for slope in self.config.slopes:
-            out = distributed.shared_evaluate(  # each process of a multi-process run scores its share
-                theta,
-                spec=self.spec,
-                terrain=self.config.terrain_for(slope),
-                terrains=self.config.terrains,
-                friction=self.config.friction,
-                dt=self.config.dt,
-                config=self.objective,
-                layout=self.layout,
-                dtype=self.config.dtype,
-                n_steps=self.n_steps,
-            )
-            sc, ok = np.asarray(out.score, np.float64), np.asarray(out.valid)
-            if self.config.terrains > 1:  # (n, n_terrains): mean over the fields
-                sc, ok = sc.mean(-1), ok.all(-1)
-            scores.append(sc)
-            valid.append(ok)
+            per_model, ok_model = [], []
+            for (dt, stiffness), n_steps in zip(self.config.models(), self.model_steps, strict=True):
+                out = distributed.shared_evaluate(  # each process of a multi-process run scores its share
+                    theta,
+                    spec=self.spec,
+                    terrain=self.config.terrain_for(slope),
+                    terrains=self.config.terrains,
+                    friction=self.config.friction,
+                    contact=ContactParams(stiffness=stiffness, friction=self.config.friction),
+                    dt=dt,
+                    config=self.objective,
+                    layout=self.layout,
+                    dtype=self.config.dtype,
+                    n_steps=n_steps,
+                )
+                sc, ok = np.asarray(out.score, np.float64), np.asarray(out.valid)
+                if self.config.terrains > 1:  # (n, n_terrains): mean over the fields
+                    sc, ok = sc.mean(-1), ok.all(-1)
+                per_model.append(sc)
+                ok_model.append(ok)
+            scores.append(np.mean(per_model, 0))
+            valid.append(np.all(ok_model, 0))
         scores, valid = np.stack(scores), np.stack(valid)  # (n_slopes, n)
         agg = scores.mean(0) if self.config.aggregate == "mean" else scores.min(0)
         return agg, valid.all(0)

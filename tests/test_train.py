@@ -381,3 +381,25 @@ def test_controller_families_train_to_a_file_that_scores_as_trained(tmp_path, fa
     cfg = sj.ObjectiveConfig(gait=sj.GaitConfig(march_time=0.4, max_pause=0.2), n_cycles=1)
     score = sj.evaluate(saved.params[None], spec=saved.spec, layout=saved.layout, config=cfg).score
     assert float(np.asarray(score)[0]) == summary["expected"]["nominal"]
+
+
+def test_model_variants_score_the_mean_of_three_models():
+    """--model-variants: every copy scored at dt, dt/2 and with 2x contact stiffness, averaged
+    (and charged for all three horizons)."""
+    import snakejax as sj
+    from snakejax.control.controller import lee2009
+    from snakejax.train import TrainConfig, Trainer
+
+    timing = dict(march_time=0.4, max_pause=0.2, n_cycles=1, replicas=1)
+    theta = np.stack([lee2009(), lee2009() * 0.9 + 0.05])
+    mixed = Trainer(TrainConfig(model_variants=True, **timing))
+    assert mixed.config.models() == ((2e-3, 5e3), (1e-3, 5e3), (2e-3, 1e4))
+    plain = Trainer(TrainConfig(**timing))
+    assert mixed.steps_per_candidate == sum(mixed.model_steps) > 3 * plain.steps_per_candidate
+    cfg = mixed.objective
+    parts = [sj.evaluate(theta, config=cfg, dt=dt, n_steps=n, contact=sj.ContactParams(stiffness=k))
+             for (dt, k), n in zip(mixed.config.models(), mixed.model_steps, strict=True)]
+    want = np.mean([np.asarray(o.score, np.float64) for o in parts], 0)
+    got, ok = mixed.evaluate(theta)
+    np.testing.assert_array_equal(got, want)
+    assert ok.all() and not np.array_equal(got, plain.evaluate(theta)[0])

@@ -52,4 +52,5 @@ TRAIN = {  # dataclasses.asdict(snakejax.train.TrainConfig())
     "steer": False,
     "heading_deg": 0.0,
     "heading_penalty": 0.0,
+    "model_variants": False,
 }

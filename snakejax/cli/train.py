@@ -25,7 +25,7 @@ from .options import (
 # flag dest -> TrainConfig field, for the flags that map one to one
 FIELDS = {
     "population": "population", "iterations": "iterations", "seed": "seed", "joints": "joints", "steer": "steer",
-    "family": "family",
+    "family": "family", "model_variants": "model_variants",
     "heading_penalty": "heading_penalty", "aggregate": "aggregate", "friction": "friction", "dt": "dt",
     "strategy": "strategy", "neighbour_scale": "neighbour_scale", "cooling": "cooling", "replicas": "replicas",
     "replica_noise": "replica_noise", "march_time": "march_time", "max_pause": "max_pause", "cycles": "n_cycles",
@@ -53,6 +53,9 @@ def add_arguments(p):
                    help="controller family: the original's 3 muscles x N tents + period; one muscle per joint "
                         "x N tents + period; a travelling wave (one profile, a phase lag per joint, period) "
                         f"(default {d['family']})")
+    p.add_argument("--model-variants", action="store_true", default=None,
+                   help="score every copy also at dt/2 and with 2x contact stiffness (the mean of the three models): "
+                        "gaits that do not exploit the discretisation or the contact spring (4x cost; default off)")
     p.add_argument("--steer", action="store_true", default=None,
                    help="closed-loop steering: heading feedback on the yaw muscles, gains learned (needs pitch-yaw; "
                         "default off)")
