@@ -239,8 +239,8 @@ class TrainConfig:
 
     def models(self) -> tuple[tuple[float, float], ...]:
         """The (dt, contact stiffness) pairs every copy is scored with: the model, and with
-        ``model_variants`` also half the step and twice the stiffness (their mean is the score:
-        a gait cannot profit from the discretisation or the contact spring)."""
+        ``model_variants`` also half the step and twice the stiffness (combined by ``aggregate``,
+        like the slopes: a gait cannot profit from the discretisation or the contact spring)."""
         k = float(ContactParams().stiffness)
         base = ((self.dt, k),)
         return base + ((self.dt / 2, k), (self.dt, 2 * k)) if self.model_variants else base
@@ -412,8 +412,9 @@ class Trainer:
         return np.clip(theta[None] + self.config.replica_noise * (hi - lo) * z, lo, hi)
 
     def score_copies(self, theta: np.ndarray):
-        """One score per row of ``theta`` (n, P): the mean over the terrains and the models
-        (:meth:`TrainConfig.models`), aggregated over the slopes; returns (scores (n,), valid (n,))."""
+        """One score per row of ``theta`` (n, P): the mean over the terrains, then the models
+        (:meth:`TrainConfig.models`) and the slopes combined by ``aggregate`` (mean, or min: the
+        worst case); returns (scores (n,), valid (n,))."""
         scores, valid = [], []
         for slope in self.config.slopes:
             per_model, ok_model = [], []
@@ -436,7 +437,7 @@ class Trainer:
                     sc, ok = sc.mean(-1), ok.all(-1)
                 per_model.append(sc)
                 ok_model.append(ok)
-            scores.append(np.mean(per_model, 0))
+            scores.append(np.mean(per_model, 0) if self.config.aggregate == "mean" else np.min(per_model, 0))
             valid.append(np.all(ok_model, 0))
         scores, valid = np.stack(scores), np.stack(valid)  # (n_slopes, n)
         agg = scores.mean(0) if self.config.aggregate == "mean" else scores.min(0)

@@ -403,3 +403,16 @@ def test_model_variants_score_the_mean_of_three_models():
     got, ok = mixed.evaluate(theta)
     np.testing.assert_array_equal(got, want)
     assert ok.all() and not np.array_equal(got, plain.evaluate(theta)[0])
+
+
+def test_model_variants_with_aggregate_min_take_the_worst_model():
+    from snakejax.control.controller import lee2009
+    from snakejax.train import TrainConfig, Trainer
+
+    timing = dict(march_time=0.4, max_pause=0.2, n_cycles=1, replicas=1, model_variants=True)
+    theta = np.stack([lee2009(), lee2009() * 0.9 + 0.05])
+    worst, mean = Trainer(TrainConfig(aggregate="min", **timing)), Trainer(TrainConfig(**timing))
+    per_model = [Trainer(TrainConfig(**{**timing, "model_variants": False, "dt": dt})) for dt in (2e-3, 1e-3)]
+    lo = worst.evaluate(theta)[0]
+    assert np.all(lo <= mean.evaluate(theta)[0]) and np.all(lo <= per_model[0].evaluate(theta)[0])
+    assert np.all(lo <= per_model[1].evaluate(theta)[0])

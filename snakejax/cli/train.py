@@ -54,7 +54,8 @@ def add_arguments(p):
                         "x N tents + period; a travelling wave (one profile, a phase lag per joint, period) "
                         f"(default {d['family']})")
     p.add_argument("--model-variants", action="store_true", default=None,
-                   help="score every copy also at dt/2 and with 2x contact stiffness (the mean of the three models): "
+                   help="score every copy also at dt/2 and with 2x contact stiffness (the three models combined by "
+                        "--aggregate): "
                         "gaits that do not exploit the discretisation or the contact spring (4x cost; default off)")
     p.add_argument("--steer", action="store_true", default=None,
                    help="closed-loop steering: heading feedback on the yaw muscles, gains learned (needs pitch-yaw; "
@@ -65,7 +66,7 @@ def add_arguments(p):
                    help="comma-separated slope ratios to train on at once (overrides --slope), e.g. 0,0.1,0.2 "
                         "(default: --slope alone)")
     p.add_argument("--aggregate", choices=AGGREGATES, default=None,
-                   help=f"combine the slopes' scores by their mean or their minimum (worst case) "
+                   help=f"combine the slopes' (and --model-variants') scores by their mean or their minimum (worst case) "
                         f"(default {d['aggregate']})")
     p.add_argument("--friction", type=float, default=None, help=f"Coulomb friction coefficient (default {FRICTION:g})")
     p.add_argument("--dt", type=float, default=None, help=f"simulation step in s (default {d['dt']:g})")
