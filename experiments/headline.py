@@ -51,8 +51,11 @@ def home(ctrl: str) -> str:
 def checks(rows: dict[str, dict], ctrl: str) -> dict:
     """The two model checks of one gait: its expected speed on its home terrain, at dt/2 and
     with 2× stiffness, the relative changes and the verdict."""
-    base = rows[home(ctrl)]["nudged"]["mean"]
+    nd = rows[home(ctrl)]["nudged"]
+    base = nd["mean"]
     out = dict(controller=ctrl, home=home(ctrl), expected=base)
+    # a gait that does not move (expected within 2 standard errors of 0) has no speed to keep
+    out["moves"] = abs(base) > 2 * nd["std"] / max(1, nd["count"] - nd.get("blew_up", 0)) ** 0.5
     ok = True
     for label in CHECKS:
         v = rows[label]["nudged"]["mean"]
@@ -70,7 +73,8 @@ def table(verdicts: list[dict]) -> str:
         lines.append(
             f"| `{pathlib.Path(v['controller']).stem}` | {v['home']} | {v['expected']:+.2f} | {v['dt/2']:+.2f} ({v['dt/2 change']:+.0%}) "
             f"| {v['2x stiffness']:+.2f} ({v['2x stiffness change']:+.0%}) | "
-            + ("within 20 %" if v["survives"] else "**moves > 20 %: a model artefact, not a gait**") + " |")
+            + ("does not move: nothing to keep" if not v["moves"] else "within 20 %" if v["survives"]
+               else "**moves > 20 %: a model artefact, not a gait**") + " |")
     return "\n".join(lines)
 
 
@@ -81,7 +85,17 @@ def main(argv=None) -> int:
     p.add_argument("--out", default="results/headline.jsonl", help="JSON lines, appended (default results/headline.jsonl)")
     p.add_argument("--nudges", type=int, default=15, help="nudged copies per row (default 15)")
     p.add_argument("--controllers", default=None, help="comma-separated (default lee2009 and docs/controllers/*.json)")
+    p.add_argument("--table-only", action="store_true", help="redraw the table from the rows already in --out")
     args = p.parse_args(argv)
+    if args.table_only:
+        recs: dict[str, dict[str, dict]] = {}
+        for line in pathlib.Path(args.out).read_text().splitlines():
+            r = json.loads(line)
+            recs.setdefault(r["controller_arg"], {})[r["row"]] = r
+        text = table([checks(rows, ctrl) for ctrl, rows in recs.items()])
+        pathlib.Path(args.out).with_suffix(".md").write_text(text + "\n")
+        print(text)
+        return 0
     out = pathlib.Path(args.out)
     out.parent.mkdir(parents=True, exist_ok=True)
     commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True,
@@ -96,7 +110,8 @@ def main(argv=None) -> int:
                 with contextlib.redirect_stdout(buf):
                     cli(["evaluate", "--controller", ctrl, *extra, "--nudges", str(args.nudges), "--json"])
                 rec = json.loads(buf.getvalue().strip().splitlines()[-1])
-                rec.update(row=label, args=" ".join(extra), commit=commit, seconds=round(time.perf_counter() - t0, 1))
+                rec.update(row=label, controller_arg=ctrl, args=" ".join(extra), commit=commit,
+                           seconds=round(time.perf_counter() - t0, 1))
                 fh.write(json.dumps(rec) + "\n")
                 print(f"{ctrl:45s} {label:13s} nominal {rec['score']:+.3f}  nudged {rec['nudged']['mean']:+.3f} "
                       f"± {rec['nudged']['std']:.3f}", flush=True)
