@@ -241,6 +241,7 @@ def test_wave_family_plays_one_profile_with_a_lag_per_muscle(tmp_path):
         controller_from_dict({**d, "family": "spline"})
 
 
+@pytest.mark.slow  # ~1.5 min: two float64 kernel builds and two JAX compiles
 def test_wave_and_per_joint_families_score_alike_on_both_engines():
     """Both engines run the new families (the kernel lowers them from the same rollout)."""
     cfg = sj.ObjectiveConfig(gait=sj.GaitConfig(march_time=0.4, max_pause=0.2), n_cycles=1)

@@ -94,6 +94,7 @@ def test_method_table_runs_the_library_methods():
         build_methods(Settings(methods=("no-such-method",)))
 
 
+@pytest.mark.slow  # ~2 min; the optimizers and the ledger are tested in test_optimize / test_kernel
 def test_smoke_small_worm_writes_every_output(tmp_path):
     methods = "anneal-restart,optimistix-bfgs,jaxopt-lbfgsb,hybrid-anneal-bfgs"
     _run(tmp_path, "--segments", "3", "--allowance", "1", "--methods", methods)

@@ -74,6 +74,7 @@ def _check_worm(n_segments, n_dirs=None):
     assert scale > 1e-3  # the check is not vacuous
 
 
+@pytest.mark.slow  # ~2 min; gradient vs JAX reverse mode vs differences stays in test_kernel
 def test_reverse_forward_checkpoint_and_finite_differences_agree():
     _check_worm(3)
 

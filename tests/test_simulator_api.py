@@ -100,6 +100,7 @@ def _final_x(system, s0, amplitude, n=100, dt=2e-3):
     return sj.center_of_mass(system, traj.final)[0]
 
 
+@pytest.mark.slow  # ~40 s; batch-last equals vmap stays in test_native_batch_equals_vmap_over_single_candidates
 def test_vmap_over_programs_states_and_parameters_matches_loop():
     system = sj.make_system(SMALL, dtype=F64)
     # Over programs and initial states (batch () inside the vmap) against a loop of single runs.
@@ -175,6 +176,7 @@ def test_float32_runs_and_agrees_with_float64():
 GRAD_SPEC = sj.WormSpec(n_segments=5, n_muscles=2)
 
 
+@pytest.mark.slow  # ~45 s; the ground-contact case below stays in the default suite
 def test_gradient_matches_central_differences_in_air():
     """d(final COM height)/d(torque amplitude) for a worm tumbling in the air (smooth)."""
     system = sj.make_system(GRAD_SPEC, dtype=F64)
@@ -193,7 +195,7 @@ def test_gradient_matches_central_differences_in_air():
     assert abs(g) > 1e-3
 
 
-@pytest.mark.parametrize("model", ["anchor", "velocity"])
+@pytest.mark.parametrize("model", ["anchor", pytest.param("velocity", marks=pytest.mark.slow)])
 def test_gradient_matches_central_differences_on_ground(model):
     """Short-horizon COM advance on the ground, both friction models."""
     system = sj.make_system(GRAD_SPEC, contact=sj.ContactParams(friction_model=model), dtype=F64)

@@ -363,7 +363,7 @@ def test_evolution_strategies_train_and_extend_exactly(tmp_path, strategy):
     assert summary["config"]["strategy"] == strategy and summary["expected"]["copies"] == 2
 
 
-@pytest.mark.parametrize("family", ["joints", "wave"])
+@pytest.mark.parametrize("family", [pytest.param("joints", marks=pytest.mark.slow), "wave"])
 def test_controller_families_train_to_a_file_that_scores_as_trained(tmp_path, family):
     """--family joints (a muscle per joint) and wave (a shared profile with a lag per joint):
     the run's controller file has the family's layout and scores what the re-score calls its
