@@ -192,9 +192,11 @@ def contact_erp_cfm(dt: float, k: float = CONTACT_STIFFNESS, c: float = CONTACT_
 
 
 def check_spec(spec, layout) -> None:
-    """The ODE rebuild covers the original's worm: pitch hinges only, no steering muscles."""
-    if any(tuple(a) != (0.0, 1.0, 0.0) for a in spec.joint_axes) or layout.n_steer:
-        raise ValueError("ode_reference: only pitch-only worms without steering can be rebuilt in ODE")
+    """The ODE rebuild covers the original's worm: pitch hinges only, a tent profile per
+    muscle (not the travelling-wave family), no steering muscles."""
+    if any(tuple(a) != (0.0, 1.0, 0.0) for a in spec.joint_axes) or layout.n_steer or layout.wave:
+        raise ValueError("ode_reference: only pitch-only worms with a tent profile per muscle and no steering "
+                         "can be rebuilt in ODE")
 
 
 def worm_config(spec, layout, objective, dt: float, stops: bool, friction: float = 1.0, contact=None) -> WormConfig:
@@ -272,8 +274,19 @@ def nudge_copies(theta, layout, count: int, scale: float = 1e-6, seed: int = 0) 
 
 
 def default_controllers() -> list[str]:
-    """lee2009 and every controller file shipped in docs/controllers/."""
-    return ["lee2009"] + [str(p.relative_to(common.ROOT)) for p in sorted((common.ROOT / "docs" / "controllers").glob("*.json"))]
+    """lee2009 and every controller file shipped in docs/controllers/ that the ODE driver can
+    rebuild (:func:`check_spec`: the steered and travelling-wave gaits are left out)."""
+    from snakejax import load_controller
+
+    out = ["lee2009"]
+    for p in sorted((common.ROOT / "docs" / "controllers").glob("*.json")):
+        saved = load_controller(p)
+        try:
+            check_spec(saved.spec, saved.layout)
+        except ValueError:
+            continue
+        out.append(str(p.relative_to(common.ROOT)))
+    return out
 
 
 def resolve(items) -> list[tuple[str, object]]:

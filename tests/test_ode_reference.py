@@ -174,3 +174,18 @@ def test_first_steps_follow_snakejax():
     q_sj, q_ode = np.asarray(rec.q)[-1], r["q"][n]
     assert np.max(np.abs(q_ode - q_sj)) < 0.1 and np.max(np.abs(q_sj)) > 0.3
     assert np.all(np.sign(q_ode[np.abs(q_sj) > 0.05]) == np.sign(q_sj[np.abs(q_sj) > 0.05]))
+
+
+def test_default_controllers_leave_out_the_gaits_ode_cannot_rebuild():
+    """Steered pitch-yaw and travelling-wave gaits have no ODE counterpart: the default list skips
+    them, and naming one is a one-line error."""
+    import ode_reference
+
+    names = ode_reference.default_controllers()
+    assert names[0] == "lee2009" and "docs/controllers/robust_seed1.json" in names
+    assert not any("wave" in n or "steer" in n for n in names)
+    import snakejax as sj
+
+    saved = sj.load_controller(ROOT / "docs/controllers/wave_flat_seed1.json")
+    with pytest.raises(ValueError, match="tent profile per muscle"):
+        ode_reference.check_spec(saved.spec, saved.layout)
