@@ -16,7 +16,8 @@ from PIL import Image
 
 from snakejax.cli import main
 
-TINY = ["--population", "4", "--iterations", "3", "--march-time", "0.4", "--max-pause", "0.2", "--cycles", "2"]
+TINY = ["--population", "4", "--iterations", "3", "--march-time", "0.4", "--max-pause", "0.2", "--cycles", "2",
+        "--replicas", "2", "--rescore", "3"]
 ENV = {**os.environ, "MPLBACKEND": "Agg"}
 
 
@@ -45,8 +46,8 @@ def test_tiny_train_writes_every_artifact(tmp_path, capsys):
     command = listed[-1]
     assert command == f"snakejax evaluate {run / 'best_controller.json'} --nudges 16"
     assert "one draw of a chaotic objective" in printed.out
-    assert "expected speed (fresh re-score, 16/16 nudged copies)" in printed.out
-    assert out["objective"] == "expected" and out["expected"]["copies"] == 16
+    assert "expected speed (fresh re-score, 3/3 nudged copies)" in printed.out
+    assert out["objective"] == "expected" and out["expected"]["copies"] == 3
     assert np.isfinite([out["expected"]["mean"], out["expected"]["se"], out["best_se"]]).all()
     assert pathlib.Path(out["best_controller"]).exists()
     for name in ("config.json", "checkpoint.npz", "history.csv", "best_controller.json", "learning_curve.png",
@@ -75,7 +76,7 @@ def test_resume_after_kill_equals_uninterrupted(tmp_path):
     the kill lands mid-run however fast or slow the machine; it is killed once its progress line
     (printed after each checkpoint) says 2 iterations are saved, and no deadline is involved."""
     args = ["--population", "4", "--march-time", "0.4", "--max-pause", "0.2", "--cycles", "1", "--no-figures",
-            "--seed", "7"]
+            "--seed", "7", "--replicas", "2", "--rescore", "2"]
     full, killed = tmp_path / "full", tmp_path / "killed"
     cmd = [sys.executable, "-m", "snakejax.cli", "train", *args, "--iterations", "1000", "--out", str(killed)]
     proc = subprocess.Popen(cmd, env=ENV, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
