@@ -252,6 +252,7 @@ def test_single_candidate_equals_the_same_candidate_in_a_batch_f64():
         _assert_states_close(jax.tree_util.tree_map(lambda x, i=i: x[..., i], batched_fn.states), one_fn.states, 1e-11)
 
 
+@pytest.mark.slow  # ~45 s; gradients vs differences stay in test_kernel, test_terrain and test_simulator_api
 def test_gradient_matches_finite_differences_f64():
     """Reverse mode through ``simulate(remat=True)`` (checkpointed blocks) equals a central
     difference, on the ground."""
