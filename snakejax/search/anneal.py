@@ -160,6 +160,14 @@ def _clean(scores, valid):
     return jnp.where(valid & jnp.isfinite(scores), scores, -jnp.inf)
 
 
+def _keep_best(state, population, s):
+    """(best_params, best_score) after cleaned scores ``s`` of ``population``: the best so far
+    unless this population holds a strictly better candidate."""
+    i = jnp.argmax(s)
+    better = s[i] > state.best_score
+    return jnp.where(better, population[i], state.best_params), jnp.where(better, s[i], state.best_score)
+
+
 class Strategy(eqx.Module):
     """Ask/tell interface.  ``init → (ask → evaluate → tell)*``; all methods are pure.
 
@@ -207,15 +215,13 @@ class RestartAnnealing(Strategy):
 
     def tell(self, key, state, population, scores, valid, config):
         _check_told(population, scores, valid, config)
-        s = _clean(scores, valid)
-        i = jnp.argmax(s)
-        better = s[i] > state.best_score
+        best_params, best_score = _keep_best(state, population, _clean(scores, valid))
         return eqx.tree_at(
             lambda st: (st.best_params, st.best_score, st.r, st.iteration, st.evaluations),
             state,
             (
-                jnp.where(better, population[i], state.best_params),
-                jnp.where(better, s[i], state.best_score),
+                best_params,
+                best_score,
                 state.r * config.cooling,
                 state.iteration + 1,
                 state.evaluations + population.shape[0],
@@ -241,11 +247,10 @@ class MetropolisAnnealing(Strategy):
         )
         current = jnp.where(accept[:, None], population, state.current)
         current_score = jnp.where(accept, s, state.current_score)
-        i = jnp.argmax(s)
-        better = s[i] > state.best_score
+        best_params, best_score = _keep_best(state, population, s)
         return AnnealState(
-            best_params=jnp.where(better, population[i], state.best_params),
-            best_score=jnp.where(better, s[i], state.best_score),
+            best_params=best_params,
+            best_score=best_score,
             current=current,
             current_score=current_score,
             r=state.r * config.cooling,

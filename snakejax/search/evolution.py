@@ -31,7 +31,7 @@ import equinox as eqx
 import jax
 import jax.numpy as jnp
 
-from .anneal import AnnealConfig, AnnealState, Strategy, _check_told, _clean, _uniform
+from .anneal import AnnealConfig, AnnealState, Strategy, _check_told, _clean, _keep_best
 
 ALGORITHMS: dict[str, str] = {"cma-es": "CMA_ES", "snes": "SNES"}
 """``--strategy`` name → evosax algorithm class.  Both leave the state unchanged in ``ask``
@@ -99,20 +99,10 @@ class EvosaxStrategy(Strategy):
         if K != self.population:
             raise ValueError(f"strategy built for population {self.population}, config has {K}")
         k_start, k_es = jax.random.split(key)
-        start = _uniform(k_start, self.lower, self.upper, (K,))
         centre = jnp.full(self.lower.shape, 0.5, f)
         inner = _canonical(self.algorithm.init(k_es, centre, self._params(config)), f)
-        return AnnealState(
-            best_params=start[0],
-            best_score=jnp.array(-jnp.inf, f),
-            current=start,
-            current_score=jnp.full((K,), -jnp.inf, f),
-            r=jnp.asarray(config.sigma0, f),
-            temperature=jnp.asarray(0.0, f),
-            iteration=jnp.array(0, jnp.int32),
-            evaluations=jnp.array(0, jnp.int32),
-            extra=inner,
-        )
+        return eqx.tree_at(lambda st: (st.r, st.temperature, st.extra), super().init(k_start, config),
+                           (jnp.asarray(config.sigma0, f), jnp.asarray(0.0, f), inner), is_leaf=lambda x: x is None)
 
     def ask(self, key, state: AnnealState, config: AnnealConfig):
         u, _ = self.algorithm.ask(key, state.extra, self._params(config))
@@ -129,11 +119,10 @@ class EvosaxStrategy(Strategy):
         _, inner = self.algorithm.ask(key, state.extra, params)
         inner, _ = self.algorithm.tell(key, self._from_box(population), fitness, inner, params)
         inner = _canonical(inner.replace(mean=jnp.clip(inner.mean, 0.0, 1.0)), self.lower.dtype)
-        i = jnp.argmax(s)
-        better = s[i] > state.best_score
+        best_params, best_score = _keep_best(state, population, s)
         return AnnealState(
-            best_params=jnp.where(better, population[i], state.best_params),
-            best_score=jnp.where(better, s[i], state.best_score),
+            best_params=best_params,
+            best_score=best_score,
             current=population,
             current_score=s,
             r=jnp.mean(jnp.asarray(inner.std, s.dtype)),
