@@ -2,14 +2,19 @@
 
     python experiments/dt_study.py [--out results/dt] [--quick] [--dtypes float32,float64]
 
-For four gaits — the ``lee2009`` preset, a hand-made travelling wave (tent weights forming a
-sine, each muscle lagging the one before by ``2π/3``), and the shipped trained gaits
-``docs/controllers/default_seed0.json`` and ``docs/controllers/robust_seed1.json`` — the
-scored rollout (:func:`snakejax.task.evaluate.evaluate_trajectory`: the evaluation's own step
-loop, the original's objective) is recorded at every step and read every 10 ms at dt = 2 ms (``snakejax.DEFAULT_DT``),
-1 ms, 0.5 ms and 0.25 ms, and each centre-of-mass path ``p(t) = com(t) − com(0)`` (3D,
-:func:`snakejax.center_of_mass`) is compared with the dt = 0.25 ms path over the first 1 s and
-the first 3 s (both inside the first march):
+For six gaits — the ``lee2009`` preset, a hand-made travelling wave (tent weights forming a
+sine, each muscle lagging the one before by ``2π/3``), the shipped muscle gaits
+``docs/controllers/default_seed0.json`` and ``robust_seed1.json`` and the shipped trained
+travelling waves ``wave_flat_seed1.json`` and ``slope02_wave_seed1.json`` — the scored rollout
+(:func:`snakejax.task.evaluate.evaluate_trajectory`: the evaluation's own step loop, the
+original's objective) is recorded at every step and read every 10 ms at dt = 2 ms (the default
+until session 9), 1 ms, 0.5 ms (``snakejax.DEFAULT_DT``, chosen by this study), 0.25 ms and
+0.125 ms, and each centre-of-mass path ``p(t) = com(t) − com(0)`` (3D,
+:func:`snakejax.center_of_mass`) is compared over the first 1 s and the first 3 s (both inside
+the first march) with the dt = 0.25 ms path (``comparison = "dt_vs_quarter_ms"``, the issue's
+criterion) and with the dt = 0.125 ms path (``"dt_vs_finest"``: a first-order error measured
+against a reference only 2× finer reads half its size, so the finer reference checks the
+verdict):
 
 * ``max_err`` / ``rms_err`` — max / RMS over the recorded times ``t ≤ H`` of
   ``|p_dt(t) − p_ref(t)|``, in length units (= cube sides, the length unit);
@@ -21,10 +26,9 @@ the first 3 s (both inside the first march):
   (``within_5pct``); ``max_err_sides`` / ``within_5pct_side`` give the same error in cube
   sides (``spec.side``), the other reading.
 
-Each precision is compared against its own finest step; ``f32_vs_f64`` rows compare the two
+Each precision is compared against its own references; ``f32_vs_f64`` rows compare the two
 precisions at the same dt.  The full rollout's score at each dt is recorded too (one chaotic
-draw each; it is context, not the criterion).  Measurement only: ``DEFAULT_DT`` and the
-integrator are not changed.
+draw each; it is context, not the criterion).
 
 ``--quick`` (smoke test): lee2009 and the travelling wave, float32, dt = 2, 1, 0.5 ms
 (reference 0.5 ms) on the short objective, horizons 0.25 s and 0.5 s.
@@ -48,13 +52,14 @@ sys.path.insert(0, str(pathlib.Path(__file__).resolve().parent))
 
 from common import ROOT, objective_config, setup_jax, write_csv  # noqa: E402
 
-DTS = (0.002, 0.001, 0.0005, 0.00025)
+DTS = (0.002, 0.001, 0.0005, 0.00025, 0.000125)
+QUARTER_MS = 0.00025
 QUICK_DTS = (0.002, 0.001, 0.0005)
 HORIZONS = (1.0, 3.0)
 QUICK_HORIZONS = (0.25, 0.5)
 FRAME_DT = 0.01
 TOLERANCE = 0.05
-GAITS = ("lee2009", "travelling-wave", "default_seed0", "robust_seed1")
+GAITS = ("lee2009", "travelling-wave", "default_seed0", "robust_seed1", "wave_flat_seed1", "slope02_wave_seed1")
 QUICK_GAITS = ("lee2009", "travelling-wave")
 COLUMNS = ("gait", "dtype", "dt", "reference_dt", "horizon", "comparison", "max_err", "rms_err", "travelled",
            "net_displacement", "rel_max", "rel_rms", "within_5pct", "max_err_sides", "rms_err_sides", "within_5pct_side")
@@ -125,6 +130,8 @@ def compare(t, p, t_ref, p_ref, horizon, side=1.0):
 def plot_errors(rows, gaits, horizons, path):
     import matplotlib.pyplot as plt
 
+    from snakejax import DEFAULT_DT
+
     fig, axes = plt.subplots(1, len(gaits), figsize=(4.2 * len(gaits), 3.8), squeeze=False, sharey=True)
     for ax, gait in zip(axes[0], gaits, strict=True):
         for h, color in zip(horizons, ("C0", "C3"), strict=False):
@@ -135,6 +142,7 @@ def plot_errors(rows, gaits, horizons, path):
                     ax.loglog([x["dt"] * 1e3 for x in r], [max(x["rel_max"], 1e-9) for x in r], style, color=color,
                               ms=4, label=f"{h:g} s, {dtype}")
         ax.axhline(TOLERANCE, color="0.5", ls=":", lw=1, label="5 %")
+        ax.axvline(DEFAULT_DT * 1e3, color="0.3", ls="--", lw=1, label="default dt")
         steps = sorted({x["dt"] * 1e3 for x in rows if x["comparison"] == "dt_vs_finest"})
         ax.set_xticks(steps, [f"{s:g}" for s in steps])
         ax.minorticks_off()
@@ -195,7 +203,7 @@ def main(argv=None) -> int:
     gaits = QUICK_GAITS if args.quick else GAITS
     dts = QUICK_DTS if args.quick else DTS
     horizons = QUICK_HORIZONS if args.quick else HORIZONS
-    assert dts[0] == DEFAULT_DT
+    assert DEFAULT_DT in dts
     config = objective_config(args.quick)
     ref_dt = dts[-1]
     t_start = time.perf_counter()
@@ -212,6 +220,10 @@ def main(argv=None) -> int:
                     c = compare(*paths[(gait, dtype, dt)], *paths[(gait, dtype, ref_dt)], h, side)
                     rows.append(dict(gait=gait, dtype=dtype, dt=dt, reference_dt=ref_dt, horizon=h,
                                      comparison="dt_vs_finest", **c))
+                    if QUARTER_MS in dts and dt > QUARTER_MS:
+                        c = compare(*paths[(gait, dtype, dt)], *paths[(gait, dtype, QUARTER_MS)], h, side)
+                        rows.append(dict(gait=gait, dtype=dtype, dt=dt, reference_dt=QUARTER_MS, horizon=h,
+                                         comparison="dt_vs_quarter_ms", **c))
         if {"float32", "float64"} <= set(dtypes):
             for dt in dts:
                 for h in horizons:
@@ -224,18 +236,22 @@ def main(argv=None) -> int:
     plot_errors(rows, gaits, horizons, out / "dt_study.png")
     plot_paths(paths, gaits, dts, horizons[-1], out / "dt_paths.png")
     passes, passes_side = {}, {}
-    for dtype in dtypes:
-        for dt in dts[:-1]:
-            for h in horizons:
-                key = f"{dtype} dt={dt * 1e3:g}ms horizon={h:g}s"
-                sel = [r for r in rows if r["comparison"] == "dt_vs_finest" and r["dtype"] == dtype
-                       and r["dt"] == dt and r["horizon"] == h]
-                passes[key] = sorted(r["gait"] for r in sel if r["within_5pct"])
-                passes_side[key] = sorted(r["gait"] for r in sel if r["within_5pct_side"])
+    for comparison in sorted({r["comparison"] for r in rows if r["comparison"] != "f32_vs_f64"}):
+        for dtype in dtypes:
+            for dt in dts[:-1]:
+                for h in horizons:
+                    sel = [r for r in rows if r["comparison"] == comparison and r["dtype"] == dtype
+                           and r["dt"] == dt and r["horizon"] == h]
+                    if not sel:
+                        continue
+                    key = f"{comparison} {dtype} dt={dt * 1e3:g}ms horizon={h:g}s"
+                    passes[key] = sorted(r["gait"] for r in sel if r["within_5pct"])
+                    passes_side[key] = sorted(r["gait"] for r in sel if r["within_5pct_side"])
     commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True, cwd=ROOT)
     info = dict(
         mode="quick" if args.quick else "full",
-        gaits=list(gaits), dts=list(dts), reference_dt=ref_dt, horizons=list(horizons), dtypes=dtypes,
+        gaits=list(gaits), dts=list(dts), reference_dt=ref_dt, default_dt=DEFAULT_DT, horizons=list(horizons),
+        dtypes=dtypes,
         frame_dt=FRAME_DT, tolerance=TOLERANCE,
         criterion="within_5pct: max over recorded t <= horizon of |com path - finest-dt com path| (3D) <= 5 % of the "
                   "length of the finest-dt com path over [0, horizon]; within_5pct_side: the same max <= 5 % of the cube side",

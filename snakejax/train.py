@@ -62,9 +62,11 @@ from .task.evaluate import DEFAULT_DT
 from .task.objective import ObjectiveConfig, horizon_steps
 
 AGGREGATES = ("mean", "min")
-FAMILIES = ("muscles", "joints", "wave")
+FAMILIES = ("muscles", "joints", "wave", "pitch-wave")
 """Controller families (``--family``): the original's 3 muscles × N tents + T; one muscle per
-joint × N tents + T; a travelling wave (one shared profile, a phase lag per joint, T)."""
+joint × N tents + T; a travelling wave (one shared profile, a phase lag per joint, T); and on a
+pitch-yaw worm ``pitch-wave``, the wave on the pitch joints only (the yaw joints silent but for
+the steering feedback)."""
 
 
 def _plain(v) -> str:
@@ -184,6 +186,7 @@ class TrainConfig:
     heading_deg: float = 0.0
     heading_penalty: float = 0.0
     model_variants: bool = False
+    init: tuple[float, ...] = ()
 
     def __post_init__(self):
         # numpy / JAX scalars become the Python numbers config.json holds
@@ -194,6 +197,10 @@ class TrainConfig:
         if isinstance(extra, (str, bytes)) or not hasattr(extra, "__iter__"):
             raise ValueError(f"extra_slopes must be a sequence of numbers, got {_plain(extra)}")
         object.__setattr__(self, "extra_slopes", tuple(_scalar("extra_slopes", "float", s) for s in extra))
+        init = self.init
+        if isinstance(init, (str, bytes)) or not hasattr(init, "__iter__"):
+            raise ValueError(f"init must be a sequence of numbers (a controller's parameters), got {_plain(init)}")
+        object.__setattr__(self, "init", tuple(_scalar("init", "float", x) for x in np.ravel(np.asarray(init, float))))
         if self.strategy not in STRATEGIES:
             raise ValueError(f"strategy must be one of {list(STRATEGIES)}, got {self.strategy!r}")
         for name in ("population", "iterations", "n_nodes", "n_cycles", "replicas", "terrains"):
@@ -231,11 +238,20 @@ class TrainConfig:
             raise ValueError(f"terrains={self.terrains} needs terrain 'bumps' (a plane has one field)")
         if self.family not in FAMILIES:
             raise ValueError(f"family must be one of {list(FAMILIES)}, got {self.family!r}")
+        if self.family == "pitch-wave" and self.joints != "pitch-yaw":
+            raise ValueError("family 'pitch-wave' plays the wave on the pitch joints of a pitch-yaw worm: "
+                             "use joints 'pitch-yaw' (on a pitch-only worm it is the 'wave' family)")
         spec = self.worm_spec()
         if self.steer and not spec.yaw_muscles:
             raise ValueError("steer needs yaw joints to steer with (joints 'pitch-yaw')")
         if not math.isfinite(self.heading_deg):
             raise ValueError(f"heading_deg must be finite, got {self.heading_deg}")
+        if self.init:
+            layout = self.layout(spec)
+            if len(self.init) != layout.n_params:
+                raise ValueError(f"init has {len(self.init)} parameters, the {self.family} family on joints "
+                                 f"{self.joints!r}{' with steering' if self.steer else ''} has {layout.n_params}")
+            anneal.check_start(np.asarray(self.init), *layout.bounds())
 
     def models(self) -> tuple[tuple[float, float], ...]:
         """The (dt, contact stiffness) pairs every copy is scored with: the model, and with
@@ -266,7 +282,8 @@ class TrainConfig:
         spec = self.worm_spec() if spec is None else spec
         steer = spec.yaw_muscles if self.steer else ()
         return ControllerLayout(n_muscles=spec.n_muscles, n_nodes=self.n_nodes, steer_muscles=steer,
-                                wave=self.family == "wave")
+                                wave=self.family in ("wave", "pitch-wave"),
+                                silent_muscles=spec.yaw_muscles if self.family == "pitch-wave" else ())
 
     @property
     def slopes(self) -> tuple[float, ...]:
@@ -320,8 +337,9 @@ class TrainConfig:
         known = {f.name for f in dataclasses.fields(cls)}
         if not isinstance(d, dict) or set(d) - known:
             raise ValueError(f"{path}: not a snakejax TrainConfig (unknown fields {sorted(set(d) - known)})")
-        if isinstance(d.get("extra_slopes"), list):
-            d["extra_slopes"] = tuple(d["extra_slopes"])
+        for k in ("extra_slopes", "init"):
+            if isinstance(d.get(k), list):
+                d[k] = tuple(d[k])
         for k, legacy in _LATER_FIELDS.items():  # a run written before the field existed
             d.setdefault(k, legacy)
         try:
@@ -337,7 +355,8 @@ class TrainConfig:
 _LATER_FIELDS = {
     **{f.name: f.default for f in dataclasses.fields(TrainConfig)
        if f.name in ("terrain", "bump_height", "bump_width", "bump_density", "terrains", "terrain_seed",
-                     "joints", "steer", "heading_deg", "heading_penalty", "sigma0", "family", "model_variants")},
+                     "joints", "steer", "heading_deg", "heading_penalty", "sigma0", "family", "model_variants",
+                     "init")},
     "common_nudges": False,  # runs before it nudged every candidate independently
 }
 """Fields added after run folders were first written → the value those runs had (``config.json``
@@ -357,7 +376,8 @@ class Trainer:
         lo, hi = self.layout.bounds()
         f = jnp.dtype(config.dtype)
         self.strategy = anneal.make_strategy(config.strategy, jnp.asarray(lo, f), jnp.asarray(hi, f),
-                                             population=config.population)
+                                             population=config.population,
+                                             start=np.asarray(config.init) if config.init else None)
         self.acfg = jax.tree_util.tree_map(
             lambda x: x.astype(f) if eqx_is_float(x) else x, config.anneal_config()
         )

@@ -148,3 +148,31 @@ def test_evolution_strategies_find_the_sphere_optimum_inside_the_box(name):
         anneal.make_strategy(name, LO, HI)
     with pytest.raises(ValueError, match="sigma0"):
         anneal.AnnealConfig(sigma0=0.0)
+
+
+@pytest.mark.parametrize("name", anneal.ALL_STRATEGIES)
+def test_a_warm_start_is_where_the_search_begins(name):
+    """``start``: annealing with r0 = 0 proposes neighbours of it, Metropolis chain 0 begins
+    on it (the others a neighbour step away), an evolution strategy centres its first
+    distribution on it; a start outside the box or of the wrong shape is refused."""
+    if name in anneal.EVOLUTION_STRATEGIES:
+        pytest.importorskip("evosax")
+    start = jnp.asarray([0.1, 0.9, 0.3, 0.5, 0.7])
+    config = anneal.AnnealConfig(population=16, r0=0.0, neighbour_scale=0.01, sigma0=0.01)
+    strategy = anneal.make_strategy(name, LO, HI, population=16, start=start)
+    state = strategy.init(jax.random.PRNGKey(0), config)
+    pop = strategy.ask(jax.random.PRNGKey(1), state, config)
+    assert pop.shape == (16, D)
+    assert float(jnp.max(jnp.abs(pop - start))) < 0.06  # ~5 std of a 0.01 step
+    assert float(jnp.std(pop)) > 1e-4  # not 16 copies of the start
+    if name == "metropolis":
+        np.testing.assert_array_equal(pop[0], start)
+    cold = anneal.make_strategy(name, LO, HI, population=16)
+    far = cold.ask(jax.random.PRNGKey(1), cold.init(jax.random.PRNGKey(0), config), config)
+    assert float(jnp.max(jnp.abs(far - start))) > 0.1  # without a start: anywhere
+    with pytest.raises(ValueError, match=r"start\[1\] = 1.5 is outside its bounds \[0, 1\]"):
+        anneal.make_strategy(name, LO, HI, population=16, start=start.at[1].set(1.5))
+    with pytest.raises(ValueError, match="start must be one candidate of shape"):
+        anneal.make_strategy(name, LO, HI, population=16, start=start[:3])
+    with pytest.raises(ValueError, match="NaN"):
+        anneal.make_strategy(name, LO, HI, population=16, start=start.at[0].set(jnp.nan))

@@ -212,7 +212,7 @@ def test_batch_last_controllers_equal_one_at_a_time():
 
 def test_wave_family_plays_one_profile_with_a_lag_per_muscle(tmp_path):
     """The travelling-wave layout: N shared weights, T, λ; muscle k's torque is muscle 0's
-    delayed by k·λ periods; flat ↔ structured round trip; version-3 files round trip; a
+    delayed by k·λ periods; flat ↔ structured round trip; files (version 4) round trip; a
     version-2 file naming a family is refused."""
     lay = ControllerLayout(n_muscles=9, n_nodes=5, wave=True)
     assert lay.n_params == 5 + 2 and lay.family == "wave" and lay.names()[-2:] == ["period", "lag"]
@@ -232,13 +232,46 @@ def test_wave_family_plays_one_profile_with_a_lag_per_muscle(tmp_path):
         lay.validate(np.zeros(8))
     spec = sj.WormSpec(n_muscles=9)
     d = controller_to_dict(theta, lay, spec, name="w")
-    assert d["version"] == 3 and d["family"] == "wave"
+    assert d["version"] == 4 and d["family"] == "wave" and d["silent_muscles"] == []
     back = controller_from_dict(json.loads(json.dumps(d)))
     assert back.layout == lay and np.array_equal(back.params, theta)
     with pytest.raises(ValueError, match="needs version 3"):
         controller_from_dict({**d, "version": 2})
     with pytest.raises(ValueError, match="'family' must be one of"):
         controller_from_dict({**d, "family": "spline"})
+
+
+def test_silent_muscles_play_no_wave_and_keep_their_steering():
+    """A wave's silent muscles (the pitch-wave family's yaw muscles) have zero open-loop torque,
+    the others play the profile exactly as without silent muscles, a silent steering muscle
+    still adds its feedback; version-4 files carry them, a version-3 file naming them is
+    refused, and tents layouts or all-silent waves are refused."""
+    spec = sj.WormSpec.pitch_yaw(5, 4)
+    plain = ControllerLayout(n_muscles=9, n_nodes=5, wave=True, steer_muscles=spec.yaw_muscles)
+    lay = ControllerLayout(n_muscles=9, n_nodes=5, wave=True, steer_muscles=spec.yaw_muscles,
+                           silent_muscles=spec.yaw_muscles)
+    assert lay.n_params == plain.n_params == 5 + 2 + 4
+    theta = np.array([0.1, 0.9, 0.4, 0.7, 0.2, 0.6, 0.13, 2.0, -1.0, 0.5, 3.0])
+    t = jnp.linspace(0.0, 2.0, 23)
+    tau = np.asarray(jax.vmap(lay.unflatten(jnp.asarray(theta)).muscle_torques)(t))
+    ref = np.asarray(jax.vmap(plain.unflatten(jnp.asarray(theta)).muscle_torques)(t))
+    silent = list(spec.yaw_muscles)
+    playing = [k for k in range(9) if k not in silent]
+    np.testing.assert_array_equal(tau[:, silent], 0.0)
+    np.testing.assert_array_equal(tau[:, playing], ref[:, playing])
+    assert np.abs(ref[:, silent]).max() > 1.0
+    d = controller_to_dict(theta, lay, spec, name="pw")
+    assert d["version"] == 4 and d["silent_muscles"] == silent
+    back = controller_from_dict(json.loads(json.dumps(d)))
+    assert back.layout == lay and np.array_equal(back.params, theta)
+    with pytest.raises(ValueError, match="'silent_muscles' field needs version 4"):
+        controller_from_dict({**d, "version": 3})
+    with pytest.raises(ValueError, match="silent_muscles is for the wave family"):
+        ControllerLayout(n_muscles=9, silent_muscles=(1,))
+    with pytest.raises(ValueError, match="leaves no muscle"):
+        ControllerLayout(n_muscles=2, wave=True, silent_muscles=(0, 1))
+    with pytest.raises(ValueError, match="distinct muscle indices"):
+        ControllerLayout(n_muscles=3, wave=True, silent_muscles=(4,))
 
 
 @pytest.mark.slow  # ~1.5 min: two float64 kernel builds and two JAX compiles

@@ -417,3 +417,47 @@ def test_model_variants_with_aggregate_min_take_the_worst_model():
     lo = worst.evaluate(theta)[0]
     assert np.all(lo <= mean.evaluate(theta)[0]) and np.all(lo <= per_model[0].evaluate(theta)[0])
     assert np.all(lo <= per_model[1].evaluate(theta)[0])
+
+
+def test_init_warm_starts_a_run_from_a_controller_file(tmp_path, capsys):
+    """``--init CONTROLLER``: the run's config holds the start's parameters, Metropolis's first
+    chain scores exactly the file's controller, a controller of another family is refused naming
+    both layouts, and a resume with another ``--init`` is refused."""
+    import snakejax as sj
+
+    src = sj.load_controller("docs/controllers/slope02_wave_seed1.json")
+    run = tmp_path / "warm"
+    args = ["--population", "4", "--iterations", "1", "--march-time", "0.4", "--max-pause", "0.2", "--cycles", "1",
+            "--replicas", "1", "--rescore", "0", "--family", "wave", "--strategy", "metropolis", "--no-figures"]
+    assert main(["train", *args, "--init", "docs/controllers/slope02_wave_seed1.json", "--json", "--out", str(run)]) == 0
+    config = json.loads((run / "config.json").read_text())
+    assert config["init"] == [float(x) for x in src.params]
+    hist = (run / "history.csv").read_text().splitlines()
+    cfg = sj.ObjectiveConfig(gait=sj.GaitConfig(march_time=0.4, max_pause=0.2), n_cycles=1)
+    own = float(np.asarray(sj.evaluate(src.params[None], spec=src.spec, layout=src.layout, config=cfg).score)[0])
+    best = float(dict(zip(hist[0].split(","), hist[1].split(",")))["best_speed"])
+    assert best >= np.float32(own)  # chain 0 is the file's controller itself
+    capsys.readouterr()
+    assert main(["train", *args, "--family", "muscles", "--init", "docs/controllers/slope02_wave_seed1.json",
+                 "--out", str(tmp_path / "other")]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.count("\n") == 0 and "--init docs/controllers/slope02_wave_seed1.json: a 11-parameter wave" in err
+    assert "needs 28 parameters" in err
+    assert main(["train", "--resume", str(run), "--init", "lee2009"]) == 2
+    assert "--init lee2009" in capsys.readouterr().err
+    with pytest.raises(ValueError, match="init has 3 parameters"):
+        sj.TrainConfig(init=(0.5, 0.5, 1.0))
+
+
+def test_pitch_wave_family_plays_the_wave_on_the_pitch_muscles_only():
+    """--family pitch-wave: on the pitch-yaw worm (5 pitch, 4 yaw muscles) one profile, period,
+    lag and 4 steering gains; the yaw muscles are silent; on a pitch-only worm it is refused."""
+    import snakejax as sj
+
+    config = sj.TrainConfig(family="pitch-wave", joints="pitch-yaw", steer=True)
+    spec, layout = config.worm_spec(), config.layout()
+    assert spec.n_muscles == 9 and spec.yaw_muscles == (5, 6, 7, 8)
+    assert layout.wave and layout.silent_muscles == spec.yaw_muscles == layout.steer_muscles
+    assert layout.n_params == 9 + 2 + 4
+    with pytest.raises(ValueError, match="family 'pitch-wave' plays the wave on the pitch joints"):
+        sj.TrainConfig(family="pitch-wave")

@@ -6,7 +6,7 @@ they agree, so a changed source fails a test instead of a help text going stale.
 
 from __future__ import annotations
 
-DEFAULT_DT = 2e-3  # snakejax.physics.simulate.DEFAULT_DT (= snakejax.task.evaluate.DEFAULT_DT)
+DEFAULT_DT = 5e-4  # snakejax.physics.simulate.DEFAULT_DT (= snakejax.task.evaluate.DEFAULT_DT)
 FRICTION = 1.0  # snakejax.model.system.ContactParams().friction
 STIFFNESS = 5.0e3  # snakejax.model.system.ContactParams().stiffness
 BUMP_HEIGHT, BUMP_WIDTH, BUMP_DENSITY = 0.05, 0.5, 0.5  # snakejax.model.terrain
@@ -14,7 +14,7 @@ TERRAIN_KINDS = ("flat", "slope", "bumps")  # snakejax.model.terrain.TERRAIN_KIN
 PRESETS = ("lee2009",)  # snakejax.control.controller.PRESETS
 STRATEGIES = ("restart", "metropolis", "cma-es", "snes")  # snakejax.search.anneal.ALL_STRATEGIES
 AGGREGATES = ("mean", "min")  # snakejax.train.AGGREGATES
-FAMILIES = ("muscles", "joints", "wave")  # snakejax.train.FAMILIES
+FAMILIES = ("muscles", "joints", "wave", "pitch-wave")  # snakejax.train.FAMILIES
 
 TRAIN = {  # dataclasses.asdict(snakejax.train.TrainConfig())
     "strategy": "restart",
@@ -53,4 +53,5 @@ TRAIN = {  # dataclasses.asdict(snakejax.train.TrainConfig())
     "heading_deg": 0.0,
     "heading_penalty": 0.0,
     "model_variants": False,
+    "init": (),
 }

@@ -27,7 +27,7 @@ FIELDS = {
     "population": "population", "iterations": "iterations", "seed": "seed", "joints": "joints", "steer": "steer",
     "family": "family", "model_variants": "model_variants",
     "heading_penalty": "heading_penalty", "aggregate": "aggregate", "friction": "friction", "dt": "dt",
-    "strategy": "strategy", "neighbour_scale": "neighbour_scale", "cooling": "cooling", "replicas": "replicas",
+    "strategy": "strategy", "neighbour_scale": "neighbour_scale", "r0": "r0", "cooling": "cooling", "replicas": "replicas",
     "replica_noise": "replica_noise", "march_time": "march_time", "max_pause": "max_pause", "cycles": "n_cycles",
     "dtype": "dtype", "sigma0": "sigma0", "rescore": "rescore", "bump_height": "bump_height", "bump_width": "bump_width", "bump_density": "bump_density",
     "terrains": "terrains", "terrain_seed": "terrain_seed", "heading": "heading_deg",
@@ -51,7 +51,9 @@ def add_arguments(p):
                         f"(default {d['joints']})")
     p.add_argument("--family", choices=FAMILIES, default=None,
                    help="controller family: the original's 3 muscles x N tents + period; one muscle per joint "
-                        "x N tents + period; a travelling wave (one profile, a phase lag per joint, period) "
+                        "x N tents + period; a travelling wave (one profile, a phase lag per joint, period); "
+                        "pitch-wave: the wave on the pitch joints of a pitch-yaw worm, its yaw joints moved by "
+                        "--steer's feedback alone "
                         f"(default {d['family']})")
     p.add_argument("--model-variants", action="store_true", default=None,
                    help="score every copy also at dt/2 and with 2x contact stiffness (the three models combined by "
@@ -77,6 +79,13 @@ def add_arguments(p):
                    help=f"evolution strategies' initial step, a fraction of each bound's range (default {d['sigma0']:g})")
     p.add_argument("--neighbour-scale", type=float, default=None,
                    help=f"neighbour step std as a fraction of each bound's range (default {d['neighbour_scale']:g})")
+    p.add_argument("--init", metavar="CONTROLLER", default=None,
+                   help="warm start: begin the search at this controller (a preset or a controller JSON file of the "
+                        "same --family, --joints and --steer), e.g. to make a gait robust with --model-variants "
+                        "--aggregate min (default: anywhere in the box)")
+    p.add_argument("--r0", type=float, default=None,
+                   help="annealing's initial exploration factor: the chance a candidate is drawn anywhere in the box "
+                        f"rather than near the best (default {d['r0']:g}, the original's)")
     p.add_argument("--cooling", type=float, default=None,
                    help=f"exploration factor r times this each iteration (default {d['cooling']:g})")
     p.add_argument("--replicas", type=int, default=None,
@@ -208,12 +217,38 @@ def _as_flag(message: str) -> str:
 
 
 def _config(TrainConfig, args, kind, slopes):
-    return TrainConfig(
+    config = TrainConfig(
         terrain="flat" if kind == "slope" else kind,
         slope=slopes[0],
         extra_slopes=tuple(slopes[1:]),
         **{field: getattr(args, dest) for dest, field in FIELDS.items()},
     )
+    if args.init is None:
+        return config
+    import dataclasses
+
+    return dataclasses.replace(config, init=tuple(float(x) for x in _init_params(args.init, config)))
+
+
+def _init_params(name: str, config):
+    """The parameters of ``--init`` controller ``name``; ``ValueError`` unless it is of the
+    run's controller family, worm and steering."""
+    from ..control.files import resolve_controller
+
+    saved = resolve_controller(name)
+    want = config.layout()
+    family = config.family
+    if (saved.layout.wave != want.wave or saved.layout.n_muscles != want.n_muscles
+            or saved.layout.silent_muscles != want.silent_muscles
+            or tuple(saved.layout.steer_muscles) != tuple(want.steer_muscles) or saved.spec != config.worm_spec()):
+        raise ValueError(
+            f"--init {name}: a {saved.layout.n_params}-parameter {'wave' if saved.layout.wave else 'tent'} controller "
+            f"for {saved.spec.n_muscles} muscles{' with steering' if saved.layout.steer_muscles else ''}; this run "
+            f"(--family {family} --joints {config.joints}{' --steer' if config.steer else ''}) needs "
+            f"{want.n_params} parameters of its own layout")
+    if saved.layout.n_nodes != want.n_nodes:
+        raise ValueError(f"--init {name}: {saved.layout.n_nodes} tents per muscle, this run has {want.n_nodes}")
+    return saved.params
 
 
 def _resume_config(args):
@@ -259,6 +294,17 @@ def _typed_settings(args, saved: dict):
         yield "--slope", [args.slope], theirs
     if args.terrain is not None:
         yield "--terrain", "flat" if args.terrain == "slope" else args.terrain, saved["terrain"]
+    if args.init is not None:
+        typed = [float(x) for x in _init_params(args.init, _saved_config(saved))]
+        same = typed == [float(x) for x in saved["init"]]
+        yield "--init", args.init, args.init if same else ("warm start" if saved["init"] else "start anywhere in the box")
+
+
+def _saved_config(saved: dict):
+    from ..train import TrainConfig
+
+    fields = {k: tuple(v) if isinstance(v, list) else v for k, v in saved.items()}
+    return TrainConfig(**fields)
 
 
 def _show(v) -> str:

@@ -32,7 +32,9 @@ N tent weights, every muscle k playing it with a phase lag of k·λ cycles,
     τ_k(t) = A · Σ_j (w_j − ½) · B_j(t/T − k·λ),   λ ∈ [0, 1],
 
 N + 2 numbers ``[w_0 … w_(N−1), T, λ]`` — on one muscle per joint, a wave running down the body
-at λ cycles per joint.
+at λ cycles per joint.  A wave may leave chosen muscles out (``silent_muscles``: no open-loop
+torque, ``w ≡ ½``): on a pitch-yaw worm the ``pitch-wave`` family plays the wave on the pitch
+muscles only, and its yaw muscles move by the steering feedback alone.
 
 **Steering** (``ControllerLayout.steer_muscles``, a closed-loop family for worms with yaw
 joints): one gain ``g_k`` per steering muscle is appended after the period, and during a
@@ -173,6 +175,8 @@ class ControllerLayout:
         steer_gain_max: gain bound (per rad), default :data:`STEER_GAIN_MAX`.
         wave: the travelling-wave family: one profile of ``n_nodes`` weights shared by all
             muscles, and a phase lag λ ∈ [0, 1] cycles per muscle after the period.
+        silent_muscles: (wave only) muscles that do not play the wave: no open-loop torque,
+            only their steering feedback if they steer (default none; file version 4).
     """
 
     n_muscles: int = 3
@@ -183,6 +187,7 @@ class ControllerLayout:
     steer_muscles: tuple[int, ...] = ()
     steer_gain_max: float = STEER_GAIN_MAX
     wave: bool = False
+    silent_muscles: tuple[int, ...] = ()
 
     def __post_init__(self):
         for name in ("n_muscles", "n_nodes"):
@@ -205,6 +210,17 @@ class ControllerLayout:
                 f"got {self.steer_muscles!r}"
             )
         object.__setattr__(self, "steer_muscles", steer)
+        silent = tuple(int(k) for k in self.silent_muscles)
+        if any(not 0 <= k < self.n_muscles for k in silent) or len(set(silent)) != len(silent):
+            raise ValueError(
+                f"ControllerLayout.silent_muscles must be distinct muscle indices in [0, {self.n_muscles}), "
+                f"got {self.silent_muscles!r}"
+            )
+        if silent and not self.wave:
+            raise ValueError("ControllerLayout.silent_muscles is for the wave family (a tent muscle has its own weights)")
+        if silent and len(silent) == self.n_muscles:
+            raise ValueError("ControllerLayout.silent_muscles leaves no muscle to play the wave")
+        object.__setattr__(self, "silent_muscles", silent)
         if not (math.isfinite(self.steer_gain_max) and self.steer_gain_max > 0):
             raise ValueError(f"ControllerLayout.steer_gain_max must be positive, got {self.steer_gain_max!r}")
 
@@ -290,9 +306,13 @@ class ControllerLayout:
         if theta.ndim < 1 or theta.shape[-1] != self.n_params:
             raise ValueError(f"unflatten expects shape (*batch, {self.n_params}), got {theta.shape}")
         batch = theta.shape[:-1]
-        if self.wave:  # the shared profile, every muscle
+        if self.wave:  # the shared profile, every muscle but the silent ones (w = ½: no torque)
             w = jnp.moveaxis(theta[..., : self.n_nodes], -1, 0)
             w = jnp.broadcast_to(w[None], (self.n_muscles,) + w.shape)
+            if self.silent_muscles:
+                plays = np.ones((self.n_muscles,) + (1,) * (w.ndim - 1), bool)
+                plays[list(self.silent_muscles)] = False
+                w = jnp.where(plays, w, jnp.asarray(0.5, w.dtype))
         else:
             w = theta[..., : self.n_weights].reshape(batch + (self.n_muscles, self.n_nodes))
             w = jnp.moveaxis(w, (-2, -1), (0, 1))

@@ -1,10 +1,10 @@
 """Controller files: JSON holding a flat parameter vector, its layout and the worm it was learned for.
 
-Format (``"format": "snakejax.controller"``, ``"version": 3``)::
+Format (``"format": "snakejax.controller"``, ``"version": 4``)::
 
     {
       "format": "snakejax.controller",
-      "version": 3,
+      "version": 4,
       "name": "lee2009",                     # optional label
       "n_nodes": 9,                          # N, tent functions per muscle
       "n_muscles": 3,
@@ -14,13 +14,14 @@ Format (``"format": "snakejax.controller"``, ``"version": 3``)::
       "steer_muscles": [],                   # muscles with heading feedback (version 2)
       "steer_gain_max": 5.0,                 # per rad (version 2)
       "family": "tents",                     # "tents" or "wave" (version 3)
+      "silent_muscles": [],                  # a wave's muscles without open-loop torque (version 4)
       "params": [w_00, ..., w_28, T, g...],  # n_muscles*N + 1 + n_steer numbers (snakejax.control.controller);
                                              # a wave: N weights, T, lag, g...
       "spec": {"n_segments": 10, ...}        # the WormSpec fields it was learned for
     }
 
-Version 1 files (no steering fields) and version 2 files (no family: tents) still load, to the
-same controller and the same score.
+Version 1 files (no steering fields), version 2 files (no family: tents) and version 3 files
+(no silent muscles) still load, to the same controller and the same score.
 
 :func:`load_controller` raises ``FileNotFoundError`` for a missing file and ``ValueError``
 naming the problem for anything else (not JSON, wrong format, missing or inconsistent
@@ -40,8 +41,8 @@ from ..model.spec import WormSpec
 from .controller import PRESETS, ControllerLayout
 
 FORMAT = "snakejax.controller"
-VERSION = 3
-READABLE_VERSIONS = (1, 2, 3)
+VERSION = 4
+READABLE_VERSIONS = (1, 2, 3, 4)
 FAMILIES = ("tents", "wave")
 
 
@@ -117,6 +118,7 @@ def controller_to_dict(
         "steer_muscles": list(layout.steer_muscles),
         "steer_gain_max": layout.steer_gain_max,
         "family": layout.family,
+        "silent_muscles": list(layout.silent_muscles),
         "params": [float(x) for x in theta],
         "spec": spec_to_dict(spec),
     }
@@ -167,6 +169,8 @@ def controller_from_dict(d, where: str = "controller") -> SavedController:
         raise ValueError(f"{where}: steering fields need version 2")
     if version < 3 and "family" in d:
         raise ValueError(f"{where}: the 'family' field needs version 3")
+    if version < 4 and "silent_muscles" in d:
+        raise ValueError(f"{where}: the 'silent_muscles' field needs version 4")
     family = d.get("family", "tents")
     if family not in FAMILIES:
         raise ValueError(f"{where}: 'family' must be one of {list(FAMILIES)}, got {family!r}")
@@ -181,6 +185,9 @@ def controller_from_dict(d, where: str = "controller") -> SavedController:
     if not (isinstance(steer, list) and all(isinstance(k, int) and not isinstance(k, bool) for k in steer)):
         raise ValueError(f"{where}: 'steer_muscles' must be a list of muscle indices, got {steer!r}")
     gain_max = _number(d, "steer_gain_max", where) if "steer_gain_max" in d else ControllerLayout.steer_gain_max
+    silent = d.get("silent_muscles", [])
+    if not (isinstance(silent, list) and all(isinstance(k, int) and not isinstance(k, bool) for k in silent)):
+        raise ValueError(f"{where}: 'silent_muscles' must be a list of muscle indices, got {silent!r}")
     try:
         layout = ControllerLayout(
             n_muscles=n_muscles,
@@ -191,6 +198,7 @@ def controller_from_dict(d, where: str = "controller") -> SavedController:
             steer_muscles=tuple(steer),
             steer_gain_max=gain_max,
             wave=family == "wave",
+            silent_muscles=tuple(silent),
         )
     except (TypeError, ValueError) as e:
         raise ValueError(f"{where}: {e}") from None

@@ -42,10 +42,14 @@ from .integrator import step_with_depth as _step
 from .kinematics import Kinematics
 from .params import Params
 
-DEFAULT_DT = 2e-3
-"""Default time step (s), chosen by ``experiments/contact_study.py`` with the default contact
-constants (stable with a 2× margin, < 1 % rest penetration); the one default of dt that
-evaluation, training and the CLI use."""
+DEFAULT_DT = 5e-4
+"""Default time step (s), the one default of dt that evaluation, training and the CLI use.
+
+Chosen by ``experiments/dt_study.py``: at 0.5 ms the 1-s centre-of-mass path of every gait
+studied (``lee2009``, a travelling wave, trained muscle and wave gaits) lies within 5 % of the
+dt = 0.25 ms path; at 2 ms (the default until session 9, stable by
+``experiments/contact_study.py``) only one of four did, at 1 ms three.  Runs and controller
+scores measured at 2 ms say so where they are quoted."""
 
 
 class Policy(eqx.Module):

@@ -147,6 +147,21 @@ class AnnealState(eqx.Module):
     extra: Any = None
 
 
+def check_start(start, lower, upper) -> None:
+    """``ValueError`` unless ``start`` is a finite (D,) point of the box ``[lower, upper]``."""
+    start = np.asarray(start)
+    if start.shape != np.shape(lower):
+        raise ValueError(f"start must be one candidate of shape {np.shape(lower)}, got shape {start.shape}")
+    if not np.all(np.isfinite(start)):
+        raise ValueError("start holds NaN or inf")
+    lo, hi = np.asarray(lower), np.asarray(upper)
+    out = np.flatnonzero((start < lo) | (start > hi))
+    if out.size:
+        i = int(out[0])
+        raise ValueError(f"start[{i}] = {float(start[i]):g} is outside its bounds [{float(lo[i]):g}, {float(hi[i]):g}]"
+                         f" ({out.size} of {start.size} parameters outside)")
+
+
 def _uniform(key, lower, upper, shape):
     return lower + (upper - lower) * jax.random.uniform(key, shape + lower.shape, dtype=lower.dtype)
 
@@ -171,15 +186,27 @@ def _keep_best(state, population, s):
 class Strategy(eqx.Module):
     """Ask/tell interface.  ``init → (ask → evaluate → tell)*``; all methods are pure.
 
-    Construct with the box: ``RestartAnnealing(lower, upper)`` (both (D,)).
+    Construct with the box: ``RestartAnnealing(lower, upper)`` (both (D,)), and optionally a
+    warm ``start`` (D,) inside it: the search then begins there instead of anywhere in the box
+    (annealing keeps near it while it explores with probability r, Metropolis chains start at
+    it and around it, an evolution strategy centres its first distribution on it).
     """
 
     lower: Float[Array, " D"]
     upper: Float[Array, " D"]
+    start: Float[Array, " D"] | None = None
+
+    def __check_init__(self):
+        if self.start is not None:
+            check_start(self.start, self.lower, self.upper)
 
     def init(self, key: PRNGKeyArray, config: AnnealConfig) -> AnnealState:
         K, f = config.population, self.lower.dtype
         start = _uniform(key, self.lower, self.upper, (K,))
+        if self.start is not None:  # chain 0 at the start, the others a neighbour step around it
+            around = _neighbours(key, jnp.broadcast_to(self.start, start.shape), self.lower, self.upper,
+                                 config.neighbour_scale)
+            start = around.at[0].set(self.start.astype(f))
         return AnnealState(
             best_params=start[0],
             best_score=jnp.array(-jnp.inf, f),
@@ -209,8 +236,10 @@ class RestartAnnealing(Strategy):
         fresh = _uniform(k_fresh, self.lower, self.upper, (K,))
         near = _neighbours(k_step, jnp.broadcast_to(state.best_params, fresh.shape), self.lower, self.upper,
                            config.neighbour_scale)
-        # Before anything was scored there is no "best" to stay near: sample fresh.
-        explore = (jax.random.uniform(k_mix, (K,), dtype=state.r.dtype) < state.r) | ~jnp.isfinite(state.best_score)
+        # Before anything was scored there is no "best" to stay near (but a warm start): sample fresh.
+        explore = jax.random.uniform(k_mix, (K,), dtype=state.r.dtype) < state.r
+        if self.start is None:
+            explore = explore | ~jnp.isfinite(state.best_score)
         return jnp.where(explore[:, None], fresh, near)
 
     def tell(self, key, state, population, scores, valid, config):
@@ -324,15 +353,18 @@ ALL_STRATEGIES = (*STRATEGIES, *EVOLUTION_STRATEGIES)
 """Every ``snakejax train --strategy``: annealing, then evolution strategies."""
 
 
-def make_strategy(name: str, lower, upper, population: int | None = None) -> Strategy:
-    """The strategy called ``name`` (one of :data:`ALL_STRATEGIES`) on the box ``[lower, upper]``;
-    the evolution strategies also need the ``population`` (their shapes are static)."""
+def make_strategy(name: str, lower, upper, population: int | None = None, start=None) -> Strategy:
+    """The strategy called ``name`` (one of :data:`ALL_STRATEGIES`) on the box ``[lower, upper]``,
+    warm-started at ``start`` (D,) if given; the evolution strategies also need the
+    ``population`` (their shapes are static)."""
+    if start is not None:
+        start = jnp.asarray(start, jnp.asarray(lower).dtype)
     if name in EVOLUTION_STRATEGIES:
         from .evolution import EvosaxStrategy
 
         if population is None:
             raise ValueError(f"strategy {name!r} needs the population size")
-        return EvosaxStrategy(name, lower, upper, population)
+        return EvosaxStrategy(name, lower, upper, population, start=start)
     if name not in STRATEGIES:
         raise ValueError(f"strategy must be one of {sorted(ALL_STRATEGIES)}, got {name!r}")
-    return STRATEGIES[name](lower, upper)
+    return STRATEGIES[name](lower, upper, start=start)

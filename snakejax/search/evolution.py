@@ -8,7 +8,7 @@ best-so-far bookkeeping as the original's annealing.
 * The search runs in box-normalised coordinates ``u = (x − lower) / (upper − lower)``: every
   dimension has side 1, so one initial step size ``sigma0`` (:class:`AnnealConfig.sigma0
   <snakejax.search.anneal.AnnealConfig>`, a fraction of each box side) fits weights and
-  period alike.  The distribution's mean starts at the box centre.
+  period alike.  The distribution's mean starts at the box centre, or at a warm start.
 * Candidates are projected onto the box (clipped) before they are scored, and the evosax
   state is told the projected points (the "repair" boundary handling): the distribution
   learns from what was evaluated.  The mean is clipped back into the box after each update.
@@ -31,7 +31,7 @@ import equinox as eqx
 import jax
 import jax.numpy as jnp
 
-from .anneal import AnnealConfig, AnnealState, Strategy, _check_told, _clean, _keep_best
+from .anneal import AnnealConfig, AnnealState, Strategy, _check_told, _clean, _keep_best, check_start
 
 ALGORITHMS: dict[str, str] = {"cma-es": "CMA_ES", "snes": "SNES"}
 """``--strategy`` name → evosax algorithm class.  Both leave the state unchanged in ``ask``
@@ -70,7 +70,7 @@ class EvosaxStrategy(Strategy):
     population: int = eqx.field(static=True)
     algorithm: Any = eqx.field(static=True)
 
-    def __init__(self, name: str, lower, upper, population: int):
+    def __init__(self, name: str, lower, upper, population: int, start=None):
         if name not in ALGORITHMS:
             raise ValueError(f"evosax strategy must be one of {sorted(ALGORITHMS)}, got {name!r}")
         if not evosax_available():
@@ -78,6 +78,10 @@ class EvosaxStrategy(Strategy):
         import evosax.algorithms as algorithms
 
         self.lower, self.upper = jnp.asarray(lower), jnp.asarray(upper)
+        if start is not None:
+            check_start(start, self.lower, self.upper)
+            start = jnp.asarray(start, self.lower.dtype)
+        self.start = start
         self.name, self.population = name, int(population)
         if self.population < 4:
             raise ValueError(f"strategy {name!r} needs a population of at least 4, got {self.population}")
@@ -99,7 +103,7 @@ class EvosaxStrategy(Strategy):
         if K != self.population:
             raise ValueError(f"strategy built for population {self.population}, config has {K}")
         k_start, k_es = jax.random.split(key)
-        centre = jnp.full(self.lower.shape, 0.5, f)
+        centre = jnp.full(self.lower.shape, 0.5, f) if self.start is None else self._from_box(self.start)
         inner = _canonical(self.algorithm.init(k_es, centre, self._params(config)), f)
         return eqx.tree_at(lambda st: (st.r, st.temperature, st.extra), super().init(k_start, config),
                            (jnp.asarray(config.sigma0, f), jnp.asarray(0.0, f), inner), is_leaf=lambda x: x is None)

@@ -44,7 +44,8 @@ def learning_curve(history: list[dict], path=None):
 
 
 def control_functions(theta, layout: ControllerLayout, path=None):
-    """Each muscle's open-loop torque τ_k(t) over one period (steering feedback not shown)."""
+    """Each muscle's open-loop torque τ_k(t) over one period (steering feedback not shown), with
+    its tent weights as dots (a travelling wave: the one shared profile, on muscle 1)."""
     plt = _mpl()
     ctrl = layout.unflatten(jnp.asarray(theta, jnp.float32))
     T = float(theta[layout.period_index])
@@ -52,13 +53,15 @@ def control_functions(theta, layout: ControllerLayout, path=None):
     tau = np.asarray(jax.vmap(ctrl.muscle_torques)(jnp.asarray(t, jnp.float32)))
     fig, ax = plt.subplots(figsize=(6.5, 4))
     nodes = np.arange(layout.n_nodes) * T / layout.n_nodes
+    profiles = np.asarray(theta[: layout.n_weights]).reshape(-1, layout.n_nodes)
     for k in range(layout.n_muscles):
-        ax.plot(t, tau[:, k], label=f"muscle {k + 1}")
-        w = np.asarray(theta[k * layout.n_nodes : (k + 1) * layout.n_nodes])
-        ax.plot(nodes, layout.amplitude * (w - 0.5), "o", ms=3, color=f"C{k}")
+        ax.plot(t, tau[:, k], label=f"muscle {k + 1}", color=f"C{k % 10}")
+        if k < len(profiles):
+            ax.plot(nodes, layout.amplitude * (profiles[k] - 0.5), "o", ms=3, color=f"C{k % 10}")
     ax.set_xlabel("time within the period (s)")
     ax.set_ylabel("muscle torque (mass·length²/s²)")
-    ax.set_title(f"control functions (period {T:.3f} s)")
+    lag = f", wave lag {float(theta[layout.period_index + 1]):.3f} cycles per muscle" if layout.wave else ""
+    ax.set_title(f"control functions (period {T:.3f} s{lag})")
     ax.grid(alpha=0.3)
     ax.legend(fontsize=8)
     fig.tight_layout()
