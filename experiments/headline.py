@@ -5,8 +5,8 @@
 For ``lee2009`` and every controller file in ``docs/controllers/`` it runs ``snakejax evaluate
 --controller C [--slope|--dt|--stiffness ...] --nudges 15 --json`` (the CLI's own code path, in
 one process, so the numbers are the CLI's) on flat ground, slopes 0.1 and 0.2, and the two model
-checks (:data:`CHECKS`) on the gait's home terrain: half the step (dt = 1 ms) and twice the
-contact stiffness.  One JSON line per row, with the commit it ran on, goes to ``--out``.
+checks (:data:`CHECKS`) on the gait's home terrain: half the default step (dt = 0.25 ms) and
+twice the contact stiffness.  One JSON line per row, with the commit it ran on, goes to ``--out``.
 
 A gait whose expected speed (the nudged mean) moves by more than :data:`TOLERANCE` (20 %) under
 either check exploits the discretisation or the contact model rather than crawling: the table
@@ -24,12 +24,14 @@ import pathlib
 import subprocess
 import time
 
+from snakejax.cli.defaults import DEFAULT_DT, STIFFNESS
+
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 TOLERANCE = 0.20
 """Largest relative change of the expected speed under dt/2 or 2× stiffness for a gait to count."""
 TERRAINS = {"flat": [], "slope 0.1": ["--slope", "0.1"], "slope 0.2": ["--slope", "0.2"]}
 """Row label → extra ``snakejax evaluate`` flags."""
-CHECKS = {"dt/2": ["--dt", "0.001"], "2x stiffness": ["--stiffness", "10000"]}
+CHECKS = {"dt/2": ["--dt", f"{DEFAULT_DT / 2:g}"], "2x stiffness": ["--stiffness", f"{2 * STIFFNESS:g}"]}
 """The model checks, each made on the gait's home terrain."""
 
 
