@@ -21,7 +21,7 @@ def _json(capsys, argv):
 def test_evaluate_preset_json_text_and_file(capsys, tmp_path):
     rc, res = _json(capsys, ["evaluate", "--controller", "lee2009", "--json"])
     assert rc == 0 and KEYS <= set(res)
-    assert res["controller"] == "lee2009" and res["slope"] == 0.0 and res["friction"] == 1.0 and res["dt"] == 2e-3
+    assert res["controller"] == "lee2009" and res["slope"] == 0.0 and res["friction"] == 1.0 and res["dt"] == 5e-4
     assert res["blew_up"] is False and res["completed"] is True and isinstance(res["fell"], bool)
     assert isinstance(res["speed"], float) and res["body_lengths_per_s"] == pytest.approx(res["speed"] / 10)
     assert res["speed"] == pytest.approx(res["distance"] / res["time"])

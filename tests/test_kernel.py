@@ -20,6 +20,9 @@ from snakejax.task import evaluate as ev
 needs_kernel = pytest.mark.skipif(not build.enabled() or build.compiler() is None,
                                   reason="kernel disabled (SNAKEJAX_KERNEL=0) or no C++ compiler")
 LAYOUT = ControllerLayout(n_muscles=3)
+DT = 2e-3
+"""The step of the kernel-vs-JAX and gradient checks (they test the engines' agreement, not the
+default dt, and cost 4x fewer steps at 2 ms than at the 0.5-ms default)."""
 
 
 def _thetas(n, seed=0):
@@ -229,7 +232,7 @@ def test_gradient_kernel_matches_jax_and_finite_differences():
     from engine_ab import short_objective
 
     cfg, spec = short_objective(), sj.WormSpec(n_segments=4, n_muscles=3)
-    fobj = kernel_objective(spec=spec, config=cfg, dtype="float64", slope=0.05)
+    fobj = kernel_objective(spec=spec, config=cfg, dtype="float64", slope=0.05, dt=DT)
     th = _thetas(8, seed=4)
     value = np.asarray(fobj(th))
     grad = np.asarray(jax.grad(lambda x: jnp.sum(fobj(x)))(th))
@@ -239,7 +242,7 @@ def test_gradient_kernel_matches_jax_and_finite_differences():
     np.testing.assert_array_equal(np.asarray(v2), value)
     np.testing.assert_array_equal(np.asarray(g2), grad)
     system = ground_system(spec, sj.ContactParams(), 0.05, jnp.float64)
-    out, g_jax = sj.rollout_value_and_grad(system, jnp.asarray(th), sj.DEFAULT_DT, sj.horizon_steps(cfg, sj.DEFAULT_DT),
+    out, g_jax = sj.rollout_value_and_grad(system, jnp.asarray(th), DT, sj.horizon_steps(cfg, DT),
                                            config=cfg)
     assert np.abs(np.asarray(g_jax)).max() > 0
     np.testing.assert_allclose(value, np.asarray(out.surrogate), rtol=0, atol=1e-10)
@@ -284,9 +287,9 @@ def test_ledger_runs_the_kernel_and_agrees_with_the_jax_engine():
 
     cfg, spec = short_objective(), sj.WormSpec(n_segments=4, n_muscles=3)
     system = ground_system(spec, sj.ContactParams(), 0.05, jnp.float64)
-    n = sj.horizon_steps(cfg, sj.DEFAULT_DT)
-    fast = Ledger(system, sj.DEFAULT_DT, n, LAYOUT, cfg, chunk=4)
-    plain = Ledger(system, sj.DEFAULT_DT, n, LAYOUT, cfg, chunk=4, engine="jax")
+    n = sj.horizon_steps(cfg, DT)
+    fast = Ledger(system, DT, n, LAYOUT, cfg, chunk=4)
+    plain = Ledger(system, DT, n, LAYOUT, cfg, chunk=4, engine="jax")
     assert fast.engine == "kernel" and plain.engine == "jax"
     th = _thetas(5, seed=4)
     s_k, sc_k, g_k = fast.evaluate(th, run_id=1, gradient=True)
@@ -299,6 +302,6 @@ def test_ledger_runs_the_kernel_and_agrees_with_the_jax_engine():
     table = fast.table()
     assert len(table["kind"]) == 8 and list(np.unique(table["run"])) == [1, 2]
     damped = eqx.tree_at(lambda s: s.joint_damping, system, system.joint_damping * 2)
-    assert Ledger(damped, sj.DEFAULT_DT, n, LAYOUT, cfg, chunk=4).engine == "jax"
+    assert Ledger(damped, DT, n, LAYOUT, cfg, chunk=4).engine == "jax"
     with pytest.raises(ValueError, match="plain system"):
         Ledger(damped, sj.DEFAULT_DT, n, LAYOUT, cfg, chunk=4, engine="kernel")

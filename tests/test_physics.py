@@ -74,10 +74,10 @@ def free_chain():
 
 @pytest.fixture(scope="module")
 def free_chain_rk4(free_chain):
-    """RK4 from the free chain's state, candidate 0 at dt = 1 ms (5 s), candidate 1 at the
-    default dt (10 s), 5000 steps recorded every 250."""
+    """RK4 from the free chain's state, candidate 0 at dt = 1 ms (5 s), candidate 1 at
+    2 ms (10 s), 5000 steps recorded every 250."""
     system, s0 = free_chain
-    dts = jnp.array([1e-3, sj.DEFAULT_DT])
+    dts = jnp.array([1e-3, 2e-3])
     return _rk4_compiled(
         lambda s, dt: sj.simulate(system, s, _zeros(9), dt, 5000, stride=250, method="rk4"),
         sj.broadcast_state(s0, (2,)),
@@ -108,10 +108,10 @@ def test_momentum_conserved_without_gravity_or_contact(free_chain, free_chain_rk
 
 
 def test_energy_drift_over_ten_seconds(free_chain, free_chain_rk4):
-    """RK4 at the default dt keeps energy to < 1e-3 over 10 s; semi-implicit Euler's energy
-    error is first order in dt (halving dt halves it)."""
+    """RK4 at 2 ms keeps energy to < 1e-3 over 10 s; semi-implicit Euler's energy error is
+    first order in dt (halving dt halves it), < 2 % at 2 ms over 2 s."""
     system, s0 = free_chain
-    dt = sj.DEFAULT_DT
+    dt = 2e-3
     E0 = float(sj.total_energy(system, s0))
     traj = free_chain_rk4
     assert float(traj.final.time[1]) == pytest.approx(10.0, abs=1e-9)

@@ -394,7 +394,7 @@ def test_model_variants_score_the_mean_of_three_models():
     timing = dict(march_time=0.4, max_pause=0.2, n_cycles=1, replicas=1)
     theta = np.stack([lee2009(), lee2009() * 0.9 + 0.05])
     mixed = Trainer(TrainConfig(model_variants=True, **timing))
-    assert mixed.config.models() == ((2e-3, 5e3), (1e-3, 5e3), (2e-3, 1e4))
+    assert mixed.config.models() == ((5e-4, 5e3), (2.5e-4, 5e3), (5e-4, 1e4))  # the default dt, half, stiff
     plain = Trainer(TrainConfig(**timing))
     assert mixed.steps_per_candidate == sum(mixed.model_steps) > 3 * plain.steps_per_candidate
     cfg = mixed.objective
