@@ -74,7 +74,7 @@ def run_one(case: str, strategy: str, family: str, seed: int, args, timing) -> l
     c = CASES[case]
     cfg = TrainConfig(strategy=strategy, family=family, seed=seed, population=args.population,
                       iterations=10**9, replicas=args.replicas, rescore=args.rescore, slope=c["slope"],
-                      extra_slopes=c["extra_slopes"], **timing)
+                      extra_slopes=c["extra_slopes"], **({} if args.dt is None else dict(dt=args.dt)), **timing)
     trainer = Trainer(cfg)
     # the re-score runs on the target terrain alone (flat, or slope 0.2)
     judge = Trainer(dataclasses.replace(cfg, slope=c["target"], extra_slopes=()))
@@ -142,6 +142,13 @@ def plot(summary: list[dict], path):
     return fig
 
 
+def trainer_dt(args) -> float:
+    """The step the study's searches run with: ``--dt``, or snakejax's default."""
+    from snakejax import DEFAULT_DT
+
+    return DEFAULT_DT if args.dt is None else float(args.dt)
+
+
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--out", default="results/expected_speed", help="output folder (default results/expected_speed)")
@@ -153,6 +160,8 @@ def main(argv=None) -> int:
     p.add_argument("--budget", type=float, default=None, help="largest budget in rollouts (default 20000)")
     p.add_argument("--first-budget", type=float, default=None, help="smallest budget in rollouts (default 1000)")
     p.add_argument("--population", type=int, default=64, help="candidates per iteration (default 64)")
+    p.add_argument("--dt", type=float, default=None,
+                   help="simulation step in s (default: snakejax's, 0.5 ms; docs/data/expected_speed/ used 0.002)")
     p.add_argument("--replicas", type=int, default=4, help="copies per candidate in the search (default 4)")
     p.add_argument("--rescore", type=int, default=16, help="fresh nudged copies per re-score (default 16)")
     args = p.parse_args(argv)
@@ -206,7 +215,7 @@ def main(argv=None) -> int:
     plt.close(plot(summary, out / "expected_speed.png"))
     info = dict(mode="quick" if q else "full", strategies=strategies, families=families, cases=cases, seeds=seeds,
                 budgets=budgets(args.budget, args.first_budget), population=args.population,
-                replicas=args.replicas, rescore=args.rescore, timing=timing,
+                replicas=args.replicas, rescore=args.rescore, timing=timing, dt=trainer_dt(args),
                 wall_time_this_call=time.perf_counter() - t_start)
     (out / "summary.json").write_text(json.dumps(info, indent=2) + "\n")
     print(f"wrote expected_speed.csv, expected_speed_summary.csv, expected_speed.png, summary.json to {out}")

@@ -65,7 +65,7 @@ def train_gaits(args, out: pathlib.Path) -> dict:
                 population=args.population, iterations=args.iterations, seed=args.seed, joints="pitch-yaw",
                 steer=steer, terrain="bumps", bump_height=args.train_height, bump_width=WIDTH,
                 bump_density=DENSITY, terrains=args.train_fields, terrain_seed=0, replicas=args.replicas,
-                heading_penalty=args.heading_penalty,
+                heading_penalty=args.heading_penalty, **({} if args.dt is None else dict(dt=args.dt)),
                 **(dict(march_time=1.0, max_pause=0.5, n_cycles=1) if args.quick else {}),
             )
             resume = (run / "checkpoint.npz").exists()
@@ -89,6 +89,8 @@ def main(argv=None) -> int:
     p.add_argument("--heading-penalty", type=float, default=0.0,
                    help="training score minus this x |final heading error| (length/s per rad; default 0)")
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--dt", type=float, default=None,
+                   help="simulation step in s, of training and scoring (default: snakejax's, 0.5 ms)")
     p.add_argument("--controller", action="append", default=[], metavar="LABEL=PATH",
                    help="score this controller file too (or instead of training, with the labels below)")
     args = p.parse_args(argv)
@@ -123,7 +125,7 @@ def main(argv=None) -> int:
         for h in heights:
             terrain = sj.Bumps(height=h, width=WIDTH, density=DENSITY, seed=args.test_seed)
             o = sj.evaluate(saved.params[None], spec=saved.spec, layout=saved.layout, config=config, terrain=terrain,
-                            terrains=n_fields)
+                            terrains=n_fields, **({} if args.dt is None else dict(dt=args.dt)))
             leaves = {k: np.asarray(getattr(o, k))[0] for k in ("score", "speed", "distance", "lateral_drift",
                                                                  "heading_error", "pause_bend", "max_roll", "fell",
                                                                  "blew_up")}
@@ -146,6 +148,7 @@ def main(argv=None) -> int:
     info = dict(heights=heights, fields=n_fields, test_seed=args.test_seed, width=WIDTH, density=DENSITY,
                 train_height=args.train_height, train_fields=args.train_fields, population=args.population,
                 iterations=args.iterations, replicas=args.replicas, heading_penalty=args.heading_penalty, quick=q,
+                dt=args.dt if args.dt is not None else sj.DEFAULT_DT,
                 gaits={k: str(v) for k, v in gaits.items()}, wall_s=time.perf_counter() - t_start,
                 commit=_commit())
     (out / "summary.json").write_text(json.dumps(info, indent=2) + "\n")
