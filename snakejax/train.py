@@ -53,7 +53,7 @@ import numpy as np
 from .control.controller import DEFAULT_N_NODES, ControllerLayout
 from .control.files import controller_to_dict
 from .control.gait import GaitConfig
-from .model.spec import WormSpec
+from .model.spec import WormSpec, yaw_joints_of
 from .model.system import ContactParams
 from .model.terrain import BUMP_DENSITY, BUMP_HEIGHT, BUMP_WIDTH, make_terrain
 from .search import anneal
@@ -238,9 +238,16 @@ class TrainConfig:
             raise ValueError(f"terrains={self.terrains} needs terrain 'bumps' (a plane has one field)")
         if self.family not in FAMILIES:
             raise ValueError(f"family must be one of {list(FAMILIES)}, got {self.family!r}")
-        if self.family == "pitch-wave" and self.joints != "pitch-yaw":
-            raise ValueError("family 'pitch-wave' plays the wave on the pitch joints of a pitch-yaw worm: "
-                             "use joints 'pitch-yaw' (on a pitch-only worm it is the 'wave' family)")
+        if not isinstance(self.joints, str):
+            raise ValueError(f"joints must be 'pitch', 'pitch-yaw' or 'yaw-at:J,K,...', got {_plain(self.joints)}")
+        try:
+            yaw_joints_of(self.joints, WormSpec().n_joints)
+        except ValueError as e:
+            raise ValueError(f"joints {e}") from None
+        if self.family == "pitch-wave" and self.joints == "pitch":
+            raise ValueError("family 'pitch-wave' plays the wave on the pitch joints of a worm with yaw joints: "
+                             "use joints 'pitch-yaw' or 'yaw-at:J,K,...' (on a pitch-only worm it is the 'wave' "
+                             "family)")
         spec = self.worm_spec()
         if self.steer and not spec.yaw_muscles:
             raise ValueError("steer needs yaw joints to steer with (joints 'pitch-yaw')")
@@ -267,15 +274,22 @@ class TrainConfig:
         return make_terrain(kind, slope, self.bump_height, self.bump_width, self.bump_density, self.terrain_seed)
 
     def worm_spec(self) -> WormSpec:
-        """The worm of ``joints``: the original (``"pitch"``) or :meth:`WormSpec.pitch_yaw`;
-        families other than ``"muscles"`` give every joint its own muscle (pitch-yaw: 5 pitch
-        and 4 yaw muscles)."""
+        """The worm of ``joints``: the original (``"pitch"``), :meth:`WormSpec.pitch_yaw` or
+        :meth:`WormSpec.yaw_at` (``"yaw-at:J,K,…"``: 3 pitch muscles and one per yaw joint, at
+        most 2); families other than ``"muscles"`` give every joint its own muscle (pitch-yaw: 5
+        pitch and 4 yaw muscles)."""
         per_joint = self.family != "muscles"
+        nj = WormSpec().n_joints
         if self.joints == "pitch":
-            return WormSpec(n_muscles=WormSpec().n_segments - 1) if per_joint else WormSpec()
+            return WormSpec(n_muscles=nj) if per_joint else WormSpec()
         if self.joints == "pitch-yaw":
             return WormSpec.pitch_yaw(5, 4) if per_joint else WormSpec.pitch_yaw()
-        raise ValueError(f"joints must be 'pitch' or 'pitch-yaw', got {self.joints!r}")
+        if isinstance(self.joints, str) and self.joints.startswith("yaw-at:"):
+            yaw = yaw_joints_of(self.joints, nj)
+            if per_joint:
+                return WormSpec.yaw_at(yaw, nj - len(yaw), len(yaw))
+            return WormSpec.yaw_at(yaw, 3, min(2, len(yaw)))
+        raise ValueError(f"joints must be 'pitch', 'pitch-yaw' or 'yaw-at:J,K,...', got {self.joints!r}")
 
     def layout(self, spec: WormSpec | None = None) -> ControllerLayout:
         """The controller layout of ``family`` on ``spec`` (default :meth:`worm_spec`)."""

@@ -382,6 +382,7 @@ def test_error_table_commands_print_their_message(q, message, capsys, tmp_path, 
     for any text), before any rollout."""
     from snakejax.cli import main
 
+    (tmp_path / "docs").symlink_to(ROOT / "docs")  # the shipped controllers, as quoted (read only)
     monkeypatch.chdir(tmp_path)  # nothing quoted may write into the repository
     assert main(_argv(q)[1:]) == 2, f"{q!r}: did not stop with exit status 2"
     err = capsys.readouterr().err

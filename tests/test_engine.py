@@ -193,6 +193,7 @@ def test_objective_outcomes_match_golden():
         assert np.all(np.asarray(out.speed) != 0)
 
 
+@pytest.mark.slow  # ~30 s; float32 lanes are also checked in test_kernel.py and test_evaluate.py (batch size and position)
 def test_batch_position_independence_float32():
     """One candidate in lanes 0, 5, 9, 13 of a batch of 16 and in a batch of 32: bit-identical."""
     system = sj.make_system(sj.WormSpec(n_segments=5, n_muscles=2), dtype=jnp.float32)

@@ -174,6 +174,7 @@ def test_engine_argument_is_checked():
         ev.evaluate(lee2009(), engine="fast")
 
 
+@pytest.mark.slow  # ~26 s; CI's second step runs the evaluation tests with SNAKEJAX_KERNEL=0
 def test_disabled_kernel_falls_back_silently(monkeypatch):
     monkeypatch.setenv("SNAKEJAX_KERNEL", "0")
     import warnings

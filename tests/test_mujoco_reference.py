@@ -58,6 +58,8 @@ SPECS = {
     "custom_axes": sj.WormSpec(joint_axes=CUSTOM_AXES, hinge_height=0.25),
     # The named pitch-yaw pattern (alternating +y / +z hinges, 3 pitch + 2 yaw muscles).
     "pitch_yaw": sj.WormSpec.pitch_yaw(),
+    # Yaw hinges at chosen joints (1 and 7), pitch elsewhere.
+    "yaw_at": sj.WormSpec.yaw_at((1, 7)),
 }
 
 
@@ -195,9 +197,9 @@ def _setup(name: str, seed: int):
 
 
 @pytest.mark.parametrize("name,seed", [
-    # custom_axes (oblique hinge, tilted start) is slow; pitch_yaw covers the alternating axes by default.
+    # custom_axes (oblique hinge, tilted start) is slow; pitch_yaw and yaw_at cover the named patterns.
     ("default", 0), pytest.param("six_segments", 1, marks=pytest.mark.slow),
-    pytest.param("custom_axes", 2, marks=pytest.mark.slow), ("pitch_yaw", 3),
+    pytest.param("custom_axes", 2, marks=pytest.mark.slow), ("pitch_yaw", 3), ("yaw_at", 6),
 ])
 def test_matches_mujoco_in_free_flight(name, seed):
     spec, system, state0, tau = _setup(name, seed)

@@ -110,6 +110,7 @@ def test_fall_detection_and_scores():
     assert float(out.time[2]) < SHORT.max_time  # straight and still: the pause ends at once
 
 
+@pytest.mark.slow  # ~23 s; test_engine.py checks a single candidate against the same one in a batch (float64)
 def test_batch_rollout_equals_each_row_alone_f64():
     """``rollout`` on a (B, P) population scores every row as ``rollout`` on that row alone (P,)."""
     system = sj.make_system(terrain=sj.Plane(0.05), dtype=F64)

@@ -129,6 +129,7 @@ def test_vmap_over_programs_states_and_parameters_matches_loop():
     assert abs(float(out[1] - out[0])) > 1e-3  # the slope matters
 
 
+@pytest.mark.slow  # ~33 s; the batch-vs-single bits are also checked in test_engine.py (float64) and test_evaluate.py
 def test_native_batch_equals_vmap_over_single_candidates():
     """A batch (B,) in one elementwise program (state, program and dt per candidate, batch
     last) equals ``vmap`` of the single-worm (batch ()) simulation over the same candidates."""

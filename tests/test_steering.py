@@ -31,8 +31,19 @@ def test_pitch_yaw_spec_and_its_errors():
         sj.WormSpec(joints="pitch-yaw", n_muscles=5, n_yaw_muscles=2, muscle_map=mixed)
     with pytest.raises(ValueError, match="n_yaw_muscles must be in"):
         sj.WormSpec(joints="pitch-yaw")
-    with pytest.raises(ValueError, match="joints must be one of"):
+    with pytest.raises(ValueError, match="'zigzag': not a joint pattern"):
         sj.WormSpec(joints="zigzag")
+    # yaw hinges at chosen joints: one yaw muscle each by default, the other joints pitch
+    few = sj.WormSpec.yaw_at((1, 7))
+    assert few.joints == "yaw-at:1,7" and few.n_muscles == 5 and few.yaw_muscles == (3, 4)
+    axes = np.asarray(few.joint_axes)
+    assert np.all(axes[[1, 7]] == (0, 0, 1)) and np.all(np.delete(axes, [1, 7], 0) == (0, 1, 0))
+    mm = few.muscle_matrix()
+    assert mm[1, 3] == mm[7, 4] == 1 and np.all(mm[[1, 7], :3] == 0) and np.all(np.delete(mm, [1, 7], 0)[:, 3:] == 0)
+    for bad, msg in (("yaw-at:1,x", "must list joint indices"), ("yaw-at:7,1", "distinct, increasing"),
+                     ("yaw-at:9", r"in \[0, 9\)"), ("yaw-at:" + ",".join(map(str, range(9))), "leaves no pitch")):
+        with pytest.raises(ValueError, match=msg):
+            sj.WormSpec(joints=bad, n_muscles=2, n_yaw_muscles=1)
     with pytest.raises(ValueError, match="disagree with joints"):
         sj.WormSpec(joints="pitch", joint_axes=((0, 0, 1),) * 9)
 

@@ -46,9 +46,10 @@ def add_arguments(p):
     p.add_argument("--seed", type=int, default=None, help=f"random seed of the search (default {d['seed']})")
     p.add_argument("--out", default=None, help="run folder (default runs/train-seed<S>)")
     add_terrain_arguments(p, slope=d["slope"], unset=True)
-    p.add_argument("--joints", choices=("pitch", "pitch-yaw"), default=None,
-                   help="hinge pattern: the original's pitch-only worm, or alternating pitch/yaw (2 yaw muscles) "
-                        f"(default {d['joints']})")
+    p.add_argument("--joints", default=None, metavar="PATTERN",
+                   help="hinge pattern: pitch (the original's worm), pitch-yaw (alternating pitch/yaw: 2 yaw muscles) "
+                        "or yaw-at:J,K,... (pitch hinges but yaw hinges at joints J, K, ..., 0-8; one yaw muscle "
+                        f"each, at most 2) (default {d['joints']})")
     p.add_argument("--family", choices=FAMILIES, default=None,
                    help="controller family: the original's 3 muscles x N tents + period; one muscle per joint "
                         "x N tents + period; a travelling wave (one profile, a phase lag per joint, period); "

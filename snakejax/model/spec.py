@@ -17,9 +17,11 @@ time in seconds, so forces are mass·length/s² and torques mass·length²/s²):
   (right-hand rule about +y).
 * Muscle k drives the joints in column k of ``muscle_map`` (shape joints × muscles); the
   default groups three adjacent joints per muscle, each receiving the muscle's full torque.
-* Joint patterns (``joints``): ``"pitch"`` (every hinge about +y, the original) or
+* Joint patterns (``joints``): ``"pitch"`` (every hinge about +y, the original),
   ``"pitch-yaw"`` (alternating +y, +z from joint 0, as in modular snake robots: the +z
-  hinges turn the body in the ground plane, positive = the child turns left).  A pattern
+  hinges turn the body in the ground plane, positive = the child turns left), or
+  ``"yaw-at:J,K,…"`` (pitch hinges, but yaw hinges at the listed joints: a few joints that
+  turn, the rest free to bend the body in the vertical plane).  A pattern
   builds the axes and, by default, the muscle map: the first ``n_muscles − n_yaw_muscles``
   muscles take contiguous groups of the pitch joints, the last ``n_yaw_muscles`` of the yaw
   joints.  With a pattern no muscle may drive both kinds of joint.  :meth:`WormSpec.pitch_yaw`
@@ -44,16 +46,35 @@ def _default_muscle_map(n_joints: int, n_muscles: int) -> tuple[tuple[float, ...
     return tuple(rows)
 
 
-JOINT_PATTERNS = ("pitch", "pitch-yaw")
-"""Named joint-axis patterns of :attr:`WormSpec.joints`."""
+JOINT_PATTERNS = ("pitch", "pitch-yaw", "yaw-at:J,K,...")
+"""Joint-axis patterns of :attr:`WormSpec.joints` (the last with the yaw joints listed, e.g.
+``"yaw-at:1,7"``)."""
 
 PITCH_AXIS, YAW_AXIS = (0.0, 1.0, 0.0), (0.0, 0.0, 1.0)
 
 
-def _pattern_axes(pattern: str, n_joints: int) -> list[tuple[float, float, float]]:
+def yaw_joints_of(pattern: str, n_joints: int) -> tuple[int, ...]:
+    """The yaw joints of a joint pattern (``ValueError`` naming the problem for a bad one)."""
     if pattern == "pitch":
-        return [PITCH_AXIS] * n_joints
-    return [PITCH_AXIS if j % 2 == 0 else YAW_AXIS for j in range(n_joints)]
+        return ()
+    if pattern == "pitch-yaw":
+        return tuple(range(1, n_joints, 2))
+    if isinstance(pattern, str) and pattern.startswith("yaw-at:"):
+        try:
+            yaw = tuple(int(x) for x in pattern[len("yaw-at:"):].split(","))
+        except ValueError:
+            raise ValueError(f"{pattern!r}: 'yaw-at:' must list joint indices, e.g. 'yaw-at:1,7'") from None
+        if any(not 0 <= j < n_joints for j in yaw) or len(set(yaw)) != len(yaw) or list(yaw) != sorted(yaw):
+            raise ValueError(f"{pattern!r}: the yaw joints must be distinct, increasing, in [0, {n_joints})")
+        if len(yaw) == n_joints:
+            raise ValueError(f"{pattern!r}: leaves no pitch joint")
+        return yaw
+    raise ValueError(f"{pattern!r}: not a joint pattern ('pitch', 'pitch-yaw' or 'yaw-at:J,K,...')")
+
+
+def _pattern_axes(pattern: str, n_joints: int) -> list[tuple[float, float, float]]:
+    yaw = yaw_joints_of(pattern, n_joints)
+    return [YAW_AXIS if j in yaw else PITCH_AXIS for j in range(n_joints)]
 
 
 def _grouped_muscle_map(kinds: list[str], n_pitch: int, n_yaw: int) -> tuple[tuple[float, ...], ...]:
@@ -92,8 +113,8 @@ class WormSpec:
         joints: a joint pattern of :data:`JOINT_PATTERNS` (then ``joint_axes`` must be
             ``None`` or equal to the pattern's), or ``None``: the axes are ``joint_axes``
             (default: all pitch).
-        n_yaw_muscles: with ``joints="pitch-yaw"``, how many of the ``n_muscles`` muscles
-            drive the yaw joints (the last ones); 0 otherwise.
+        n_yaw_muscles: with a pattern that has yaw joints, how many of the ``n_muscles``
+            muscles drive them (the last ones); 0 otherwise.
     """
 
     n_segments: int = 10
@@ -116,6 +137,15 @@ class WormSpec:
         """A worm with alternating pitch and yaw hinges, ``pitch_muscles`` + ``yaw_muscles``."""
         return cls(joints="pitch-yaw", n_muscles=pitch_muscles + yaw_muscles, n_yaw_muscles=yaw_muscles, **kw)
 
+    @classmethod
+    def yaw_at(cls, yaw_joints, pitch_muscles: int = 3, yaw_muscles: int | None = None, **kw) -> "WormSpec":
+        """Pitch hinges with yaw hinges at ``yaw_joints`` (``joints="yaw-at:…"``); by default one
+        yaw muscle per yaw joint."""
+        yaw = tuple(int(j) for j in yaw_joints)
+        n_yaw = len(yaw) if yaw_muscles is None else yaw_muscles
+        return cls(joints="yaw-at:" + ",".join(map(str, yaw)), n_muscles=pitch_muscles + n_yaw, n_yaw_muscles=n_yaw,
+                   **kw)
+
     def __post_init__(self):
         if not isinstance(self.n_segments, (int, np.integer)) or self.n_segments < 2:
             raise ValueError(f"WormSpec.n_segments must be an integer >= 2, got {self.n_segments!r}")
@@ -126,8 +156,11 @@ class WormSpec:
         nj = self.n_segments - 1
         if not isinstance(self.n_muscles, (int, np.integer)) or not 1 <= self.n_muscles <= nj:
             raise ValueError(f"WormSpec.n_muscles must be an integer in [1, {nj}], got {self.n_muscles!r}")
-        if self.joints is not None and self.joints not in JOINT_PATTERNS:
-            raise ValueError(f"WormSpec.joints must be one of {JOINT_PATTERNS} or None, got {self.joints!r}")
+        if self.joints is not None:
+            try:
+                yaw_joints_of(self.joints, nj)
+            except ValueError as e:
+                raise ValueError(f"WormSpec.joints {e}") from None
         if not isinstance(self.n_yaw_muscles, (int, np.integer)) or self.n_yaw_muscles < 0:
             raise ValueError(f"WormSpec.n_yaw_muscles must be an integer >= 0, got {self.n_yaw_muscles!r}")
         kinds = None
@@ -140,9 +173,9 @@ class WormSpec:
             n_pitch_m = self.n_muscles - self.n_yaw_muscles
             if self.joints == "pitch" and self.n_yaw_muscles:
                 raise ValueError("WormSpec: a pitch-only worm has no yaw joints for n_yaw_muscles to drive")
-            if self.joints == "pitch-yaw" and not 1 <= self.n_yaw_muscles <= n_kind["yaw"]:
+            if self.joints != "pitch" and not 1 <= self.n_yaw_muscles <= n_kind["yaw"]:
                 raise ValueError(
-                    f"WormSpec: joints='pitch-yaw' has {n_kind['yaw']} yaw joints; n_yaw_muscles must be in "
+                    f"WormSpec: joints={self.joints!r} has {n_kind['yaw']} yaw joints; n_yaw_muscles must be in "
                     f"[1, {n_kind['yaw']}], got {self.n_yaw_muscles}"
                 )
             if not 1 <= n_pitch_m <= n_kind["pitch"]:
