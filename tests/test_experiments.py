@@ -219,3 +219,23 @@ def test_expected_speed_quick_writes_curves_and_resumes(tmp_path):
     before = (tmp_path / "expected_speed.csv").read_text()
     out = _run("expected_speed.py", "--out", str(tmp_path))  # every run is done: nothing is redone
     assert "seed" not in out and (tmp_path / "expected_speed.csv").read_text() == before
+
+
+def test_the_default_dt_is_the_one_the_dt_study_supports():
+    """``DEFAULT_DT`` is a step at which the shipped dt study (``docs/data/dt_study/``, a full
+    run) finds every gait's 1-s centre-of-mass path within 5 % of both finer references, in
+    both precisions, for at least three gaits of different kinds — and a coarser step fails."""
+    import snakejax as sj
+
+    info = json.loads((ROOT / "docs" / "data" / "dt_study" / "summary.json").read_text())
+    assert info["mode"] == "full" and info["default_dt"] == sj.DEFAULT_DT and len(info["gaits"]) >= 3
+    assert {"lee2009", "travelling-wave"} <= set(info["gaits"])  # the preset, a hand-made wave, trained gaits
+    ms = f"{sj.DEFAULT_DT * 1e3:g}ms"
+    for comparison in ("dt_vs_quarter_ms", "dt_vs_finest"):
+        for dtype in info["dtypes"]:
+            passing = info["within_5pct"][f"{comparison} {dtype} dt={ms} horizon=1s"]
+            assert sorted(passing) == sorted(info["gaits"]), (comparison, dtype, passing)
+    coarser = [dt for dt in info["dts"] if dt > sj.DEFAULT_DT]
+    assert coarser and all(
+        len(info["within_5pct"][f"dt_vs_quarter_ms float32 dt={dt * 1e3:g}ms horizon=1s"]) < len(info["gaits"])
+        for dt in coarser)
