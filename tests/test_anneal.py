@@ -176,3 +176,18 @@ def test_a_warm_start_is_where_the_search_begins(name):
         anneal.make_strategy(name, LO, HI, population=16, start=start[:3])
     with pytest.raises(ValueError, match="NaN"):
         anneal.make_strategy(name, LO, HI, population=16, start=start.at[0].set(jnp.nan))
+
+
+def test_numpy_float64_bounds_give_no_dtype_warning_without_x64():
+    """A user's numpy bounds (float64) under JAX's default float32 become float32 arrays quietly:
+    no "float64 is not available" warning from every ask/tell (a subprocess: the tests enable x64)."""
+    import subprocess
+    import sys
+
+    code = ("import numpy as np, jax; from snakejax import anneal; "
+            "s = anneal.RestartAnnealing(np.zeros(3), np.ones(3), start=np.full(3, 0.5)); "
+            "c = anneal.AnnealConfig(population=4); st = s.init(jax.random.PRNGKey(0), c); "
+            "p = s.ask(jax.random.PRNGKey(1), st, c); assert p.dtype == np.float32, p.dtype")
+    out = subprocess.run([sys.executable, "-W", "error::UserWarning", "-c", code], capture_output=True, text=True,
+                         env={k: v for k, v in __import__("os").environ.items() if k != "JAX_ENABLE_X64"})
+    assert out.returncode == 0, out.stderr[-2000:]

@@ -192,9 +192,10 @@ class Strategy(eqx.Module):
     it and around it, an evolution strategy centres its first distribution on it).
     """
 
-    lower: Float[Array, " D"]
-    upper: Float[Array, " D"]
-    start: Float[Array, " D"] | None = None
+    # numpy bounds become JAX arrays of an available dtype (float64 numpy without x64: float32)
+    lower: Float[Array, " D"] = eqx.field(converter=jnp.asarray)
+    upper: Float[Array, " D"] = eqx.field(converter=jnp.asarray)
+    start: Float[Array, " D"] | None = eqx.field(default=None, converter=lambda x: x if x is None else jnp.asarray(x))
 
     def __check_init__(self):
         if self.start is not None:
