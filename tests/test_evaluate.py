@@ -147,3 +147,9 @@ def test_lanes_of_a_chunk_agree_bit_for_bit_over_a_chaotic_horizon(chunk):
         batch = others.copy()
         batch[pos] = theta
         np.testing.assert_array_equal(np.asarray(evaluate(batch, **kw).distance)[pos], alone, err_msg=f"lane {pos}")
+
+
+def test_an_array_slope_is_refused_by_name():
+    """``evaluate(..., slope=array)`` is not numpy's "truth value ambiguous" but a named error."""
+    with pytest.raises(ValueError, match=r"Plane.slope must be a scalar, got shape \(2,\)"):
+        evaluate(sj.lee2009(), slope=np.array([0.0, 0.1]), n_steps=10)
