@@ -113,7 +113,7 @@ def main(argv=None) -> int:
     shipped = pathlib.Path(__file__).resolve().parents[1] / "docs/controllers/robust_seed1.json"
     if shipped.exists():
         gaits["pitch (robust_seed1)"] = shipped
-    given = dict(common.controllers_from_args(args.controller)) if args.controller else {}
+    given = dict(common.controllers_from_args(args.controller)) if args.controller else {}  # label -> SavedController
     if not {"pitch-yaw open", "pitch-yaw steered"} <= set(given):
         gaits.update(train_gaits(args, out))
     gaits.update(given)
@@ -121,7 +121,7 @@ def main(argv=None) -> int:
     config = common.objective_config(quick=q)
     rows = []
     for label, path in gaits.items():
-        saved = sj.load_controller(path)
+        saved = path if isinstance(path, sj.SavedController) else sj.load_controller(path)
         for h in heights:
             terrain = sj.Bumps(height=h, width=WIDTH, density=DENSITY, seed=args.test_seed)
             o = sj.evaluate(saved.params[None], spec=saved.spec, layout=saved.layout, config=config, terrain=terrain,
@@ -149,7 +149,7 @@ def main(argv=None) -> int:
                 train_height=args.train_height, train_fields=args.train_fields, population=args.population,
                 iterations=args.iterations, replicas=args.replicas, heading_penalty=args.heading_penalty, quick=q,
                 dt=args.dt if args.dt is not None else sj.DEFAULT_DT,
-                gaits={k: str(v) for k, v in gaits.items()}, wall_s=time.perf_counter() - t_start,
+                gaits={k: (v.name if isinstance(v, sj.SavedController) else str(v)) for k, v in gaits.items()}, wall_s=time.perf_counter() - t_start,
                 commit=_commit())
     (out / "summary.json").write_text(json.dumps(info, indent=2) + "\n")
     print(f"wrote {out / 'terrain_summary.csv'} and {out / 'terrain.png'}")
