@@ -74,7 +74,7 @@ def run_one(case: str, strategy: str, family: str, seed: int, args, timing) -> l
     c = CASES[case]
     cfg = TrainConfig(strategy=strategy, family=family, seed=seed, population=args.population,
                       iterations=10**9, replicas=args.replicas, rescore=args.rescore, slope=c["slope"],
-                      extra_slopes=c["extra_slopes"], **({} if args.dt is None else dict(dt=args.dt)), **timing)
+                      extra_slopes=c["extra_slopes"], dt=args.dt, **timing)
     trainer = Trainer(cfg)
     # the re-score runs on the target terrain alone (flat, or slope 0.2)
     judge = Trainer(dataclasses.replace(cfg, slope=c["target"], extra_slopes=()))
@@ -142,13 +142,6 @@ def plot(summary: list[dict], path):
     return fig
 
 
-def trainer_dt(args) -> float:
-    """The step the study's searches run with: ``--dt``, or snakejax's default."""
-    from snakejax import DEFAULT_DT
-
-    return DEFAULT_DT if args.dt is None else float(args.dt)
-
-
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--out", default="results/expected_speed", help="output folder (default results/expected_speed)")
@@ -169,8 +162,11 @@ def main(argv=None) -> int:
     strategies = (args.strategies or ("restart,cma-es" if q else "restart,metropolis,cma-es,snes")).split(",")
     families = (args.families or ("muscles,wave" if q else "muscles,joints,wave")).split(",")
     cases = (args.cases or "flat,slope").split(",")
+    from snakejax import DEFAULT_DT
     from snakejax.search.anneal import ALL_STRATEGIES
     from snakejax.train import FAMILIES
+
+    args.dt = DEFAULT_DT if args.dt is None else args.dt
 
     for name, given, known in (("--strategies", strategies, ALL_STRATEGIES), ("--families", families, FAMILIES),
                                ("--cases", cases, tuple(CASES))):
@@ -215,7 +211,7 @@ def main(argv=None) -> int:
     plt.close(plot(summary, out / "expected_speed.png"))
     info = dict(mode="quick" if q else "full", strategies=strategies, families=families, cases=cases, seeds=seeds,
                 budgets=budgets(args.budget, args.first_budget), population=args.population,
-                replicas=args.replicas, rescore=args.rescore, timing=timing, dt=trainer_dt(args),
+                replicas=args.replicas, rescore=args.rescore, timing=timing, dt=args.dt,
                 wall_time_this_call=time.perf_counter() - t_start)
     (out / "summary.json").write_text(json.dumps(info, indent=2) + "\n")
     print(f"wrote expected_speed.csv, expected_speed_summary.csv, expected_speed.png, summary.json to {out}")

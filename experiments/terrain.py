@@ -65,7 +65,7 @@ def train_gaits(args, out: pathlib.Path) -> dict:
                 population=args.population, iterations=args.iterations, seed=args.seed, joints="pitch-yaw",
                 steer=steer, terrain="bumps", bump_height=args.train_height, bump_width=WIDTH,
                 bump_density=DENSITY, terrains=args.train_fields, terrain_seed=0, replicas=args.replicas,
-                heading_penalty=args.heading_penalty, **({} if args.dt is None else dict(dt=args.dt)),
+                heading_penalty=args.heading_penalty, dt=args.dt,
                 **(dict(march_time=1.0, max_pause=0.5, n_cycles=1) if args.quick else {}),
             )
             resume = (run / "checkpoint.npz").exists()
@@ -97,6 +97,8 @@ def main(argv=None) -> int:
     common.setup_jax()
     import snakejax as sj
 
+    args.dt = sj.DEFAULT_DT if args.dt is None else args.dt
+
     q = args.quick
     heights = common.parse_floats(args.heights or ("0,0.05" if q else "0,0.02,0.05,0.1"), "--heights")
     if any(h < 0 for h in heights):
@@ -125,7 +127,7 @@ def main(argv=None) -> int:
         for h in heights:
             terrain = sj.Bumps(height=h, width=WIDTH, density=DENSITY, seed=args.test_seed)
             o = sj.evaluate(saved.params[None], spec=saved.spec, layout=saved.layout, config=config, terrain=terrain,
-                            terrains=n_fields, **({} if args.dt is None else dict(dt=args.dt)))
+                            terrains=n_fields, dt=args.dt)
             leaves = {k: np.asarray(getattr(o, k))[0] for k in ("score", "speed", "distance", "lateral_drift",
                                                                  "heading_error", "pause_bend", "max_roll", "fell",
                                                                  "blew_up")}
@@ -148,7 +150,7 @@ def main(argv=None) -> int:
     info = dict(heights=heights, fields=n_fields, test_seed=args.test_seed, width=WIDTH, density=DENSITY,
                 train_height=args.train_height, train_fields=args.train_fields, population=args.population,
                 iterations=args.iterations, replicas=args.replicas, heading_penalty=args.heading_penalty, quick=q,
-                dt=args.dt if args.dt is not None else sj.DEFAULT_DT,
+                dt=args.dt,
                 gaits={k: (v.name if isinstance(v, sj.SavedController) else str(v)) for k, v in gaits.items()}, wall_s=time.perf_counter() - t_start,
                 commit=_commit())
     (out / "summary.json").write_text(json.dumps(info, indent=2) + "\n")

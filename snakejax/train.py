@@ -65,7 +65,7 @@ AGGREGATES = ("mean", "min")
 FAMILIES = ("muscles", "joints", "wave", "pitch-wave")
 """Controller families (``--family``): the original's 3 muscles × N tents + T; one muscle per
 joint × N tents + T; a travelling wave (one shared profile, a phase lag per joint, T); and on a
-pitch-yaw worm ``pitch-wave``, the wave on the pitch joints only (the yaw joints silent but for
+worm with yaw joints ``pitch-wave``, the wave on the pitch joints only (the yaw joints silent but for
 the steering feedback)."""
 
 
@@ -284,12 +284,10 @@ class TrainConfig:
             return WormSpec(n_muscles=nj) if per_joint else WormSpec()
         if self.joints == "pitch-yaw":
             return WormSpec.pitch_yaw(5, 4) if per_joint else WormSpec.pitch_yaw()
-        if isinstance(self.joints, str) and self.joints.startswith("yaw-at:"):
-            yaw = yaw_joints_of(self.joints, nj)
-            if per_joint:
-                return WormSpec.yaw_at(yaw, nj - len(yaw), len(yaw))
-            return WormSpec.yaw_at(yaw, 3, min(2, len(yaw)))
-        raise ValueError(f"joints must be 'pitch', 'pitch-yaw' or 'yaw-at:J,K,...', got {self.joints!r}")
+        yaw = yaw_joints_of(self.joints, nj)  # "yaw-at:J,K,..." (any other pattern is a ValueError)
+        if per_joint:
+            return WormSpec.yaw_at(yaw, nj - len(yaw), len(yaw))
+        return WormSpec.yaw_at(yaw, 3, min(2, len(yaw)))
 
     def layout(self, spec: WormSpec | None = None) -> ControllerLayout:
         """The controller layout of ``family`` on ``spec`` (default :meth:`worm_spec`)."""
@@ -348,9 +346,17 @@ class TrainConfig:
             d = json.loads(path.read_text())
         except json.JSONDecodeError as e:
             raise ValueError(f"{path}: corrupt config.json ({e})") from None
+        return cls.from_dict(d, where=str(path))
+
+    @classmethod
+    def from_dict(cls, d, where: str = "config") -> TrainConfig:
+        """The config of a ``config.json`` object (lists become tuples; fields added since the
+        run was written take the values those runs had)."""
         known = {f.name for f in dataclasses.fields(cls)}
         if not isinstance(d, dict) or set(d) - known:
-            raise ValueError(f"{path}: not a snakejax TrainConfig (unknown fields {sorted(set(d) - known)})")
+            unknown = sorted(set(d) - known) if isinstance(d, dict) else []
+            raise ValueError(f"{where}: not a snakejax TrainConfig (unknown fields {unknown})")
+        d = dict(d)
         for k in ("extra_slopes", "init"):
             if isinstance(d.get(k), list):
                 d[k] = tuple(d[k])
@@ -359,7 +365,7 @@ class TrainConfig:
         try:
             return cls(**d)
         except ValueError as e:
-            raise ValueError(f"{path}: {e}") from None
+            raise ValueError(f"{where}: {e}") from None
 
     def to_json(self, path) -> None:
         """Write this config as ``config.json`` (atomically)."""

@@ -53,7 +53,7 @@ def add_arguments(p):
     p.add_argument("--family", choices=FAMILIES, default=None,
                    help="controller family: the original's 3 muscles x N tents + period; one muscle per joint "
                         "x N tents + period; a travelling wave (one profile, a phase lag per joint, period); "
-                        "pitch-wave: the wave on the pitch joints of a pitch-yaw worm, its yaw joints moved by "
+                        "pitch-wave: the wave on the pitch joints of a worm with yaw joints, its yaw joints moved by "
                         "--steer's feedback alone "
                         f"(default {d['family']})")
     p.add_argument("--model-variants", action="store_true", default=None,
@@ -238,14 +238,13 @@ def _init_params(name: str, config):
 
     saved = resolve_controller(name)
     want = config.layout()
-    family = config.family
     if (saved.layout.wave != want.wave or saved.layout.n_muscles != want.n_muscles
             or saved.layout.silent_muscles != want.silent_muscles
             or tuple(saved.layout.steer_muscles) != tuple(want.steer_muscles) or saved.spec != config.worm_spec()):
         raise ValueError(
             f"--init {name}: a {saved.layout.n_params}-parameter {'wave' if saved.layout.wave else 'tent'} controller "
             f"for {saved.spec.n_muscles} muscles{' with steering' if saved.layout.steer_muscles else ''}; this run "
-            f"(--family {family} --joints {config.joints}{' --steer' if config.steer else ''}) needs "
+            f"(--family {config.family} --joints {config.joints}{' --steer' if config.steer else ''}) needs "
             f"{want.n_params} parameters of its own layout")
     if saved.layout.n_nodes != want.n_nodes:
         raise ValueError(f"--init {name}: {saved.layout.n_nodes} tents per muscle, this run has {want.n_nodes}")
@@ -296,16 +295,11 @@ def _typed_settings(args, saved: dict):
     if args.terrain is not None:
         yield "--terrain", "flat" if args.terrain == "slope" else args.terrain, saved["terrain"]
     if args.init is not None:
-        typed = [float(x) for x in _init_params(args.init, _saved_config(saved))]
+        from ..train import TrainConfig
+
+        typed = [float(x) for x in _init_params(args.init, TrainConfig.from_dict(saved, f"--resume {args.resume}"))]
         same = typed == [float(x) for x in saved["init"]]
         yield "--init", args.init, args.init if same else ("warm start" if saved["init"] else "start anywhere in the box")
-
-
-def _saved_config(saved: dict):
-    from ..train import TrainConfig
-
-    fields = {k: tuple(v) if isinstance(v, list) else v for k, v in saved.items()}
-    return TrainConfig(**fields)
 
 
 def _show(v) -> str:

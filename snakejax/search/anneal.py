@@ -203,10 +203,11 @@ class Strategy(eqx.Module):
 
     def init(self, key: PRNGKeyArray, config: AnnealConfig) -> AnnealState:
         K, f = config.population, self.lower.dtype
-        start = _uniform(key, self.lower, self.upper, (K,))
-        if self.start is not None:  # chain 0 at the start, the others a neighbour step around it
-            around = _neighbours(key, jnp.broadcast_to(self.start, start.shape), self.lower, self.upper,
-                                 config.neighbour_scale)
+        if self.start is None:
+            start = _uniform(key, self.lower, self.upper, (K,))
+        else:  # chain 0 at the start, the others a neighbour step around it
+            around = _neighbours(key, jnp.broadcast_to(self.start.astype(f), (K,) + self.lower.shape), self.lower,
+                                 self.upper, config.neighbour_scale)
             start = around.at[0].set(self.start.astype(f))
         return AnnealState(
             best_params=start[0],

@@ -31,7 +31,7 @@ import equinox as eqx
 import jax
 import jax.numpy as jnp
 
-from .anneal import AnnealConfig, AnnealState, Strategy, _check_told, _clean, _keep_best, check_start
+from .anneal import AnnealConfig, AnnealState, Strategy, _check_told, _clean, _keep_best
 
 ALGORITHMS: dict[str, str] = {"cma-es": "CMA_ES", "snes": "SNES"}
 """``--strategy`` name → evosax algorithm class.  Both leave the state unchanged in ``ask``
@@ -77,11 +77,7 @@ class EvosaxStrategy(Strategy):
             raise ImportError(f"strategy {name!r} needs evosax: pip install 'snakejax[evo]'")
         import evosax.algorithms as algorithms
 
-        self.lower, self.upper = jnp.asarray(lower), jnp.asarray(upper)
-        if start is not None:
-            check_start(start, self.lower, self.upper)
-            start = jnp.asarray(start, self.lower.dtype)
-        self.start = start
+        self.lower, self.upper, self.start = lower, upper, start  # converted and checked by Strategy's fields
         self.name, self.population = name, int(population)
         if self.population < 4:
             raise ValueError(f"strategy {name!r} needs a population of at least 4, got {self.population}")
