@@ -125,6 +125,30 @@ def test_rollout_matches_jax_engine(ground):
 
 
 @needs_kernel
+def test_programs_differing_only_in_numbers_share_one_library():
+    """Constants are read from run-time tables (codegen.Lowering.const): two headings of a
+    4-segment worm have one C++ source and one library, and each kernel still equals the JAX
+    engine for its own heading; a plain number (0.5 here) stays a literal."""
+    spec = sj.WormSpec(n_segments=4, n_muscles=3)
+    th = _thetas(8, seed=5)
+    outs = {}
+    for heading in (0.3, 0.7):
+        cfg = sj.ObjectiveConfig(heading=heading, n_cycles=2)
+        kern, _ = ev._kernel_for("kernel", spec, LAYOUT, cfg, jnp.dtype("float64"), sj.Plane(0.05), sj.ContactParams())
+        k = ev.evaluate(th, spec=spec, config=cfg, n_steps=150, dt=DT, slope=0.05, dtype="float64", engine="kernel")
+        j = ev.evaluate(th, spec=spec, config=cfg, n_steps=150, dt=DT, slope=0.05, dtype="float64", engine="jax")
+        np.testing.assert_allclose(np.asarray(k.distance), np.asarray(j.distance), rtol=0, atol=1e-9)
+        outs[heading] = (kern, np.asarray(k.distance))
+    (ka, da), (kb, db) = outs[0.3], outs[0.7]
+    assert ka.library == kb.library and ka.source == kb.source
+    assert not np.array_equal(da, db)
+    assert any(not np.array_equal(a, b) for a, b in zip(ka.constants, kb.constants, strict=True))
+    low = codegen.Lowering("float32")
+    assert low.const(0.5, "float32") == low.const(0.5, "float32") and not low.lifted  # literal, shared by value
+    assert low.const(0.3, "float32") != low.const(0.3, "float32") and low.lifted["float32"] == [np.float32(0.3)] * 2
+
+
+@needs_kernel
 def test_lanes_are_independent_of_batch_position_size_and_threads():
     th = _thetas(45, seed=2)
     full = ev.evaluate(th, n_steps=300, dtype="float32", engine="kernel")

@@ -10,7 +10,8 @@ out in index order.  ``scan`` becomes a ``for`` loop over its carries; ``jit``,
 per-candidate index evaluates every branch and selects per lane.
 
 The scan whose length equals :data:`RUNTIME_LENGTH` runs for a runtime count (the kernel's
-``n_steps``), so one build serves every horizon.
+``n_steps``), so one build serves every horizon; constants are read from tables passed at run
+time (:meth:`Lowering.const`), so one build serves every value of them too.
 
 A primitive without a rule raises :class:`UnsupportedPrimitive` naming it; nothing is
 silently approximated.  Semantics follow XLA's: ``max``/``min`` propagate NaN, float→int
@@ -104,6 +105,8 @@ class Lowering:
         self.lines: list[str] = []
         self.consts: list[str] = []
         self._const_names: dict[tuple, str] = {}
+        self.lifted: dict[str, list] = {}  # dtype -> values read from that dtype's constant table
+        self.known: dict[str, object] = {}  # constant's name -> its value
         self._n = 0
         self.depth = 1
         self.runtime_loops = 0
@@ -122,28 +125,41 @@ class Lowering:
         return name
 
     def const(self, value, dtype: str) -> str:
-        """A splatted constant (deduplicated by its bits)."""
+        """A splatted constant (a literal one deduplicated by its bits).
+
+        Numbers other than 0 (and ±1 for floats) are *lifted*: the source reads them from a
+        per-dtype table that the caller passes as a shared input (:attr:`lifted`), so kernels
+        that differ only in constants (another march time, cycle count, stiffer spring…) have
+        the same source and share one build.  0, float ±1 and masks stay literal, so the
+        compiler still folds the identities (``x·1``, a select on a known mask).  Types wider
+        than the kernel's float stay literal too (a float32 kernel is called where 64-bit
+        arrays may not exist: ``jax_enable_x64`` off).
+        """
         dtype = str(dtype)
         if dtype not in VEC:
             raise UnsupportedPrimitive(f"constant of dtype {dtype}")
         arr = np.asarray(value, dtype=np.dtype(dtype) if dtype != "bool" else bool)
-        key = (dtype, arr.tobytes())
+        lift = dtype != "bool" and WIDTH[dtype] <= self.mask_width and not _plain(arr.item(), dtype)
+        # A lifted constant gets a table entry per occurrence, never shared by value: equal
+        # values in one configuration and unequal ones in another must give the same source.
+        key = (dtype, arr.tobytes()) if not lift else (dtype, len(self.consts))
         if key in self._const_names:
             return self._const_names[key]
-        name = f"k{len(self._const_names)}"
+        name = f"k{len(self.consts)}"
         self._const_names[key] = name
         if dtype == "bool":
             expr = f"splat<vmask>({-1 if bool(arr) else 0})"
+        elif lift:
+            table = self.lifted.setdefault(dtype, [])
+            expr = f"{_TABLE}{dtype}[{len(table)}]"
+            table.append(arr.item())
         elif dtype in ("float32", "float64"):
             expr = f"splat<{VEC[dtype]}>({_float_literal(arr.item(), dtype)})"
         else:
             suffix = {"int32": "", "uint32": "u", "int64": "LL", "uint64": "ULL"}[dtype]
-            v = int(arr.item())
-            lit = f"({SCALAR[dtype]})({v}{suffix})" if not (dtype == "int32" and v == -(2**31)) else "INT32_MIN"
-            if dtype == "int64" and v == -(2**63):
-                lit = "INT64_MIN"
-            expr = f"splat<{VEC[dtype]}>({lit})"
+            expr = f"splat<{VEC[dtype]}>(({SCALAR[dtype]})({int(arr.item())}{suffix}))"
         self.consts.append(f"  const {VEC[dtype]} {name} = {expr};")
+        self.known[name] = arr.item()
         return name
 
     def const_value(self, array) -> Value:
@@ -253,6 +269,22 @@ class Lowering:
             x, y = a[idx], b[idx]
             res[idx] = y if x == zero else x if y == zero else self.let(dtype, f"{x} + {y}")
         return Value(res, dtype)
+
+    def p_div(self, ins, p, out):
+        """``a / b``; by a constant power of two, ``a · (1/b)`` (the same correctly rounded
+        value, and what the compiler did itself while constants were literals)."""
+        dtype = str(out[0].dtype)
+
+        def div(a, b):
+            c = self.known.get(b)
+            if dtype in ("float32", "float64") and c is not None and math.isfinite(c) and c != 0:
+                mant, exp = math.frexp(c)
+                info = np.finfo(dtype)
+                if abs(mant) == 0.5 and info.tiny <= 2.0 ** (1 - exp) <= info.max:
+                    return f"{a} * {self.const(1.0 / c, dtype)}"
+            return f"{a} / {b}"
+
+        return [self.elementwise(ins, out[0], div)]
 
     def p_neg(self, ins, p, out):
         return [self.elementwise(ins, out[0], lambda a: f"-{a}")]
@@ -638,6 +670,19 @@ class Lowering:
         return carries + ys_store
 
 
+def _plain(x, dtype: str) -> bool:
+    """Whether a constant stays a literal: 0 for integers; for floats 0, ±1, ±1/2 and 1/6 (the
+    engine's own coefficients, used hundreds of times in a step: one table entry per use would
+    crowd the L1 cache, measured 5 % slower) and tiny guards (|x| ≤ 1e-20)."""
+    if dtype not in ("float32", "float64"):
+        return x == 0
+    return x in (0.0, 0.5, -0.5, 1.0, -1.0) or abs(x) <= 1e-20 or x == float(np.asarray(1 / 6, dtype))
+
+
+_TABLE = "ktable_"
+"""Prefix of the per-dtype constant tables' pointers in the generated source."""
+
+
 def _float_literal(x: float, dtype: str) -> str:
     s = "f" if dtype == "float32" else ""
     if math.isnan(x):
@@ -667,12 +712,15 @@ def lower_function(closed_jaxpr, inputs: list[Port], float_dtype: str, name: str
 
     ``in[k]`` holds input k as ``size`` consecutive vectors of lanes (the driver gathers
     candidates into lanes and splats shared inputs); ``out[k]`` receives output k the same
-    way.  Returns ``(source, outputs, runtime loops, tapes)``: the output :class:`Port`s, how
-    many loops run ``n_steps`` times, and each per-thread buffer as ``(dtype, rows, size)``
-    (rows ``"n_steps"`` or a number).
+    way.  Returns ``(source, outputs, runtime loops, tapes, constants)``: the output
+    :class:`Port`s, how many loops run ``n_steps`` times, each per-thread buffer as ``(dtype,
+    rows, size)`` (rows ``"n_steps"`` or a number), and the lifted constant tables as
+    ``(Port, values)`` pairs: shared inputs ``in[len(inputs)], ...`` the caller must pass after
+    its own (see :meth:`Lowering.const`; the source itself holds no value but 0 and ±1).
     """
     jaxpr, consts = closed_jaxpr.jaxpr, closed_jaxpr.consts
     low = Lowering(float_dtype)
+    constants = []
     args = []
     for k, (v, port) in enumerate(zip(jaxpr.invars, inputs, strict=True)):
         if tuple(v.aval.shape) != port.shape or str(v.aval.dtype) != port.dtype:
@@ -703,7 +751,12 @@ def lower_function(closed_jaxpr, inputs: list[Port], float_dtype: str, name: str
         for e, idx in enumerate(np.ndindex(r.names.shape)):
             low.emit(f"out{k}[{e}] = {r.names[idx]};")
         outputs.append(Port(tuple(r.names.shape), r.dtype))
-    body = "\n".join(low.consts + low.lines)
+    tables = []  # the lifted constants: one shared input per dtype, after the caller's inputs
+    for j, (dtype, values) in enumerate(low.lifted.items()):
+        vec = VEC[dtype]
+        tables.append(f"  const {vec}* __restrict {_TABLE}{dtype} = (const {vec}*)in[{len(inputs) + j}];")
+        constants.append((Port((len(values),), dtype, False), np.asarray(values, dtype)))
+    body = "\n".join(tables + low.consts + low.lines)
     src = (f"static void {name}(const void* const* in, void* const* out, int64_t n_steps) {{\n"
            f"  (void)n_steps;\n{body}\n}}\n")
-    return src, outputs, low.runtime_loops, tuple(low.tapes)
+    return src, outputs, low.runtime_loops, tuple(low.tapes), tuple(constants)

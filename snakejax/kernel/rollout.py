@@ -10,8 +10,11 @@ physics is never written twice: change the engine and the kernel follows on the 
 The trace runs with :data:`snakejax.physics.algebra.BARRIERS` off: the barriers are hints
 for XLA's fusion and never change a value.  The step count is a runtime argument (the
 sentinel :data:`~snakejax.kernel.codegen.RUNTIME_LENGTH`), so one build serves every
-horizon; the worm spec, layout, objective config, dtype and the terrain's structure are
-static (one build each).
+horizon.  The worm spec, layout, objective config, dtype and the terrain's structure are
+static: each is traced and lowered again, but the numbers they put into the program (masses,
+stiffness, march time, heading…) are read from constant tables passed at run time, so
+configurations that differ only in such numbers have the same C++ source and share one
+compiled library.
 
 Reverse mode: the returned function is a ``jax.custom_vjp`` whose backward pass is the
 pure-JAX engine's (the same jaxpr, differentiated by JAX), so ``jax.grad`` through a
@@ -73,6 +76,7 @@ class Kernel:
     build_seconds: float
     tapes: tuple = ()  # per-thread buffers: (dtype, rows "n_steps" or a number, row size in lane vectors)
     float_dtype: str = "float32"
+    constants: tuple = ()  # the lifted constant tables (np arrays), the last shared inputs (codegen.Lowering.const)
 
     def tape_bytes(self, n_steps: int) -> int:
         """Bytes of the per-thread buffers (scan tapes, stacked values) one thread holds for a
@@ -89,8 +93,9 @@ class Kernel:
         return (C,) + ((int(n_steps),) if port.rows else ()) + port.shape
 
     def ffi(self, lane_args, shared_args, n_steps: int, threads: int | None = None):
-        """Call through ``jax.ffi`` (traceable): lane args (C, ...), shared args as ports say."""
-        args = list(lane_args) + list(shared_args)
+        """Call through ``jax.ffi`` (traceable): lane args (C, ...), shared args as ports say
+        (the constant tables are appended here)."""
+        args = list(lane_args) + list(shared_args) + [jnp.asarray(c) for c in self.constants]
         C = int(jnp.shape(args[0])[0])
         out_types = [jax.ShapeDtypeStruct(self._out_shape(p, C, n_steps), jnp.dtype(p.dtype)) for p in self.outputs]
         call = jax.ffi.ffi_call(self.target, out_types)
@@ -101,8 +106,8 @@ class Kernel:
         """Call the library directly with numpy arrays (no XLA; used by benchmarks)."""
         import ctypes
 
-        args = [np.ascontiguousarray(a, dtype=p.dtype) for a, p in zip(list(lane_args) + list(shared_args),
-                                                                        self.inputs, strict=True)]
+        args = [np.ascontiguousarray(a, dtype=p.dtype)
+                for a, p in zip(list(lane_args) + list(shared_args) + list(self.constants), self.inputs, strict=True)]
         C = args[0].shape[0]
         outs = [np.empty(self._out_shape(p, C, n_steps), p.dtype) for p in self.outputs]
         ins = (ctypes.c_void_p * len(args))(*[a.ctypes.data for a in args])
@@ -122,7 +127,8 @@ def lanes_for(dtype) -> int:
 def generate(fn, lane_examples, shared_examples, dtype):
     """Trace ``fn(*lane, *shared)`` for one candidate and lower it.
 
-    Returns ``(group_source, inputs, outputs, out_tree, tapes)``.
+    Returns ``(group_source, inputs, outputs, out_tree, tapes, constants)``: ``inputs`` ends
+    with the ports of the lifted constant tables, whose values are ``constants``.
     """
     with _kernel_trace():
         closed, out_shape = jax.make_jaxpr(fn, return_shape=True)(*lane_examples, *shared_examples)
@@ -137,16 +143,17 @@ def generate(fn, lane_examples, shared_examples, dtype):
         ports.append(codegen.Port(tuple(np.shape(x)), str(jnp.asarray(x).dtype), True))
     for x in shared_examples:
         ports.append(codegen.Port(tuple(np.shape(x)), str(jnp.asarray(x).dtype), False))
-    src, outputs, n_runtime, tapes = codegen.lower_function(closed, ports, jnp.dtype(dtype).name)
+    src, outputs, n_runtime, tapes, tables = codegen.lower_function(closed, ports, jnp.dtype(dtype).name)
     if n_runtime < 1:
         raise codegen.UnsupportedPrimitive("no step loop of the runtime length (codegen.RUNTIME_LENGTH) was found")
     out_tree = jax.tree_util.tree_structure(out_shape)
-    return src, ports, outputs, out_tree, tapes
+    ports += [port for port, _ in tables]
+    return src, ports, outputs, out_tree, tapes, tuple(values for _, values in tables)
 
 
 def make_kernel(fn, lane_examples, shared_examples, dtype) -> Kernel:
     """Generate, build (cached) and register the kernel of ``fn``."""
-    src, ins, outs, tree, tapes = generate(fn, lane_examples, shared_examples, dtype)
+    src, ins, outs, tree, tapes, constants = generate(fn, lane_examples, shared_examples, dtype)
     lanes = lanes_for(dtype)
     bits = 8 * jnp.dtype(dtype).itemsize
     t0 = time.perf_counter()
@@ -162,7 +169,7 @@ def make_kernel(fn, lane_examples, shared_examples, dtype) -> Kernel:
     target = _register(str(lib))
     return Kernel(target=target, library=str(lib), lanes=lanes, inputs=tuple(ins), outputs=tuple(outs),
                   out_tree=tree, source=source, build_seconds=seconds, tapes=tuple(tapes),
-                  float_dtype=jnp.dtype(dtype).name)
+                  float_dtype=jnp.dtype(dtype).name, constants=constants)
 
 
 @functools.lru_cache(maxsize=64)
