@@ -1,6 +1,7 @@
 """``snakejax evaluate`` on the lee2009 preset and on controller files."""
 
 import json
+import pathlib
 
 import numpy as np
 import pytest
@@ -8,6 +9,8 @@ import pytest
 from snakejax.cli import main
 from snakejax.control.controller import lee2009
 from snakejax.control.files import save_controller
+
+CONTROLLERS = pathlib.Path(__file__).resolve().parents[1] / "docs" / "controllers"
 
 KEYS = {"speed", "body_lengths_per_s", "distance", "time", "fell", "blew_up", "score", "completed", "controller"}
 
@@ -75,8 +78,9 @@ def test_evaluate_bad_input(capsys, tmp_path):
 
 
 def test_evaluate_on_bump_fields_reports_heading_and_drift(capsys):
-    argv = ["evaluate", "--controller", "lee2009", "--terrain", "bumps", "--bump-height", "0.05", "--terrains", "2",
-            "--terrain-seed", "7", "--json"]
+    # The shipped steered pitch-yaw worm: the kernel is the one tests/test_steering.py builds.
+    argv = ["evaluate", "--controller", str(CONTROLLERS / "steer_bumps_seed1.json"), "--terrain", "bumps",
+            "--bump-height", "0.05", "--terrains", "2", "--terrain-seed", "7", "--json"]
     rc, res = _json(capsys, argv)
     assert rc == 0 and KEYS <= set(res)
     assert {"heading_error_deg", "lateral_drift", "pause_bend_deg"} <= set(res)

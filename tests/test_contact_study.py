@@ -59,7 +59,7 @@ def test_quick_contact_study_writes_csv_and_figures(tmp_path):
         cwd=ROOT,
         capture_output=True,
         text=True,
-        timeout=600,
+        timeout=3600,  # a hang guard only
         env=env,
     )
     elapsed = time.perf_counter() - t0

@@ -132,15 +132,17 @@ def test_bad_input_raises_value_error():
 @pytest.mark.parametrize("chunk", [64, pytest.param(16, marks=pytest.mark.slow)])
 def test_lanes_of_a_chunk_agree_bit_for_bit_over_a_chaotic_horizon(chunk):
     """Lanes 8–15 of a 16-wide chunk once rounded differently from lanes 0–7 (a batched
-    ``jnp.linalg.solve``); over three cycles the chaotic rollout turned that into 4.58 vs
-    4.63 length units for this very controller and batch.  Every lane must now agree, with
+    ``jnp.linalg.solve``); over three cycles (of a 1-s march) the chaotic rollout turned that
+    into 4.58 vs 4.63 length units for this very controller and batch.  Every lane must now
+    agree (over 1.2-s marches: no 0.5 or 1 in the objective, so it shares the default's
+    kernel build), with
     fast math (chunk 64) and without (chunk 16, not a multiple of
     ``snakejax.physics.algebra.FAST_MATH_LANES``, where fast math would split lanes 8–15 off)."""
     import jax
 
     theta = np.asarray(sj.load_controller(ROOT / "docs" / "controllers" / "default_seed0.json").params)
     others = np.asarray(ControllerLayout().sample(jax.random.PRNGKey(1), (chunk,), dtype=jnp.float32))
-    cfg = ObjectiveConfig(gait=GaitConfig(march_time=1.0), n_cycles=3)
+    cfg = ObjectiveConfig(gait=GaitConfig(march_time=1.2), n_cycles=3)
     kw = dict(config=cfg, dtype=jnp.float32, chunk_size=chunk)
     alone = np.asarray(evaluate(theta[None], **kw).distance)[0]
     for pos in (0, 8, chunk - 1):

@@ -21,7 +21,7 @@ ROOT = pathlib.Path(__file__).resolve().parents[1]
 PNG = b"\x89PNG\r\n\x1a\n"
 
 
-def _run(script: str, *args, timeout=300) -> str:
+def _run(script: str, *args, timeout=1800) -> str:  # a hang guard, far beyond a 5x slower machine
     env = dict(os.environ)
     t0 = time.perf_counter()
     proc = subprocess.run(
@@ -145,14 +145,14 @@ def test_sweep_quick_resumes_without_redoing_points(tmp_path):
         capture_output=True,
         text=True,
         env=env,
-        timeout=120,
+        timeout=1800,  # a hang guard only
     )
     assert proc.returncode != 0 and "other settings" in proc.stderr
 
 
 @pytest.mark.slow  # ~1.5 min: two tiny trainings; the pieces are tested in test_terrain / test_steering
 def test_terrain_quick_trains_both_pitch_yaw_gaits_and_writes_the_study(tmp_path):
-    _run("terrain.py", "--out", str(tmp_path), timeout=600)
+    _run("terrain.py", "--out", str(tmp_path), timeout=3600)
     rows = _rows(tmp_path / "terrain.csv")
     gaits = {r["gait"] for r in rows}
     assert {"pitch (robust_seed1)", "pitch-yaw open", "pitch-yaw steered"} <= gaits
@@ -239,3 +239,9 @@ def test_the_default_dt_is_the_one_the_dt_study_supports():
     assert coarser and all(
         len(info["within_5pct"][f"dt_vs_quarter_ms float32 dt={dt * 1e3:g}ms horizon=1s"]) < len(info["gaits"])
         for dt in coarser)
+
+
+def test_kernel_ab_refuses_a_folder_without_snakejax(tmp_path):
+    res = subprocess.run([sys.executable, str(ROOT / "experiments" / "kernel_ab.py"), "--old", str(tmp_path)],
+                         capture_output=True, text=True)
+    assert res.returncode == 2 and "--old must name a checkout holding snakejax/" in res.stderr

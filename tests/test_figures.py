@@ -14,8 +14,10 @@ from snakejax.task.objective import GaitPhases, ObjectiveConfig, gait_phases
 from snakejax.viz.figures import scored_gait
 from snakejax.viz.render import PAUSE_COLOR, gait_figure
 
-# Short marches and pauses: three cycles in under 3 s of simulated time.
-OBJECTIVE = ObjectiveConfig(gait=GaitConfig(march_time=0.5, max_pause=0.4), n_cycles=3)
+# Short marches and pauses: three cycles in at most 3 s of simulated time.  (No number in
+# it is 0.5 or 1: those stay literals in the kernel, so this shares the build of the other
+# short configurations, see snakejax.kernel.codegen.Lowering.const.)
+OBJECTIVE = ObjectiveConfig(gait=GaitConfig(march_time=0.6, max_pause=0.4), n_cycles=3)
 
 
 @pytest.fixture(scope="module")

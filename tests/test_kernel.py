@@ -126,25 +126,32 @@ def test_rollout_matches_jax_engine(ground):
 
 @needs_kernel
 def test_programs_differing_only_in_numbers_share_one_library():
-    """Constants are read from run-time tables (codegen.Lowering.const): two headings of a
-    4-segment worm have one C++ source and one library, and each kernel still equals the JAX
-    engine for its own heading; a plain number (0.5 here) stays a literal."""
-    spec = sj.WormSpec(n_segments=4, n_muscles=3)
+    """Constants are read from run-time tables (codegen.Lowering.const): two pause gains of
+    the gradient test's 4-segment worm and objective have one C++ source and one library (the
+    gradient test's), and the second kernel still equals the JAX engine with its own gain; a
+    plain number (0.5 here) stays a literal shared by value, others get an entry per use."""
+    import dataclasses
+    import sys
+
+    sys.path.insert(0, os.path.join(os.path.dirname(__file__), "..", "experiments"))
+    from engine_ab import short_objective
+
+    spec, base = sj.WormSpec(n_segments=4, n_muscles=3), short_objective()
     th = _thetas(8, seed=5)
-    outs = {}
-    for heading in (0.3, 0.7):
-        cfg = sj.ObjectiveConfig(heading=heading, n_cycles=2)
+    kw = dict(spec=spec, n_steps=300, dt=DT, slope=0.05, dtype="float64")  # the pause starts at step 250
+    runs = []
+    for kp in (base.gait.kp, 0.8 * base.gait.kp):
+        cfg = dataclasses.replace(base, gait=dataclasses.replace(base.gait, kp=kp))
         kern, _ = ev._kernel_for("kernel", spec, LAYOUT, cfg, jnp.dtype("float64"), sj.Plane(0.05), sj.ContactParams())
-        k = ev.evaluate(th, spec=spec, config=cfg, n_steps=150, dt=DT, slope=0.05, dtype="float64", engine="kernel")
-        j = ev.evaluate(th, spec=spec, config=cfg, n_steps=150, dt=DT, slope=0.05, dtype="float64", engine="jax")
-        np.testing.assert_allclose(np.asarray(k.distance), np.asarray(j.distance), rtol=0, atol=1e-9)
-        outs[heading] = (kern, np.asarray(k.distance))
-    (ka, da), (kb, db) = outs[0.3], outs[0.7]
+        runs.append((kern, np.asarray(ev.evaluate(th, config=cfg, engine="kernel", **kw).distance)))
+    j = ev.evaluate(th, config=cfg, engine="jax", **kw)
+    np.testing.assert_allclose(runs[1][1], np.asarray(j.distance), rtol=0, atol=1e-9)
+    (ka, da), (kb, db) = runs
     assert ka.library == kb.library and ka.source == kb.source
     assert not np.array_equal(da, db)
     assert any(not np.array_equal(a, b) for a, b in zip(ka.constants, kb.constants, strict=True))
     low = codegen.Lowering("float32")
-    assert low.const(0.5, "float32") == low.const(0.5, "float32") and not low.lifted  # literal, shared by value
+    assert low.const(0.5, "float32") == low.const(0.5, "float32") and not low.lifted
     assert low.const(0.3, "float32") != low.const(0.3, "float32") and low.lifted["float32"] == [np.float32(0.3)] * 2
 
 
@@ -186,11 +193,12 @@ def test_blowups_are_flagged_as_in_the_jax_engine():
 @needs_kernel
 def test_trajectory_is_the_scored_rollout():
     out = ev.evaluate(lee2009(), dtype="float32", engine="kernel")
-    system, again, frames = ev.evaluate_trajectory(lee2009(), dtype="float32", engine="kernel", frame_dt=0.1)
+    # Every step recorded, as the figures record (their kernel build is shared).
+    system, again, frames = ev.evaluate_trajectory(lee2009(), dtype="float32", engine="kernel", frame_dt=sj.DEFAULT_DT)
     for name in sj.Outcome.__dataclass_fields__:
         np.testing.assert_array_equal(np.asarray(getattr(again, name)), np.asarray(getattr(out, name)), err_msg=name)
     assert frames.pos.shape[-1] == frames.time.shape[-1] > 100
-    np.testing.assert_allclose(np.diff(np.asarray(frames.time)), 0.1, rtol=1e-4)
+    np.testing.assert_allclose(np.diff(np.asarray(frames.time)), sj.DEFAULT_DT, rtol=0, atol=2e-6)  # float32 clock
 
 
 def test_engine_argument_is_checked():

@@ -197,9 +197,11 @@ def _setup(name: str, seed: int):
 
 
 @pytest.mark.parametrize("name,seed", [
-    # custom_axes (oblique hinge, tilted start) is slow; pitch_yaw and yaw_at cover the named patterns.
+    # custom_axes (oblique hinge, tilted start) is slow; yaw_at (a yaw hinge among pitch ones)
+    # covers the yaw axis in the default suite, pitch_yaw (alternating) runs with -m slow.
     ("default", 0), pytest.param("six_segments", 1, marks=pytest.mark.slow),
-    pytest.param("custom_axes", 2, marks=pytest.mark.slow), ("pitch_yaw", 3), ("yaw_at", 6),
+    pytest.param("custom_axes", 2, marks=pytest.mark.slow), pytest.param("pitch_yaw", 3, marks=pytest.mark.slow),
+    ("yaw_at", 6),
 ])
 def test_matches_mujoco_in_free_flight(name, seed):
     spec, system, state0, tau = _setup(name, seed)

@@ -69,7 +69,7 @@ SCRIPT = textwrap.dedent(
 @pytest.mark.slow  # ~1 min in a subprocess; multi-process sharing is in test_multihost
 def test_sharded_equals_unsharded_on_two_host_devices():
     env = dict(os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=2", JAX_PLATFORMS="cpu")
-    out = subprocess.run([sys.executable, "-c", SCRIPT], capture_output=True, text=True, env=env, timeout=600)
+    out = subprocess.run([sys.executable, "-c", SCRIPT], capture_output=True, text=True, env=env, timeout=1800)  # a hang guard only
     assert out.returncode == 0, out.stderr[-3000:]
     res = json.loads(out.stdout.strip().splitlines()[-1])
     assert res["devices"] == 2

@@ -211,12 +211,12 @@ def test_gradient_matches_central_differences_on_ground(model):
 
 def test_gradient_finite_at_rest_state():
     """Norms at zero (quaternion exponential, friction direction) give finite gradients."""
-    system = sj.make_system(dtype=F64)
+    system = sj.make_system(GRAD_SPEC, dtype=F64)  # the worm's length does not matter here
     s0 = sj.initial_state(system)
 
     def f(vel):
         st = eqx.tree_at(lambda s: s.vel, s0, vel)
-        return jnp.sum(sj.step(system, st, jnp.zeros(9), 2e-3).pos)
+        return jnp.sum(sj.step(system, st, jnp.zeros(GRAD_SPEC.n_joints), 2e-3).pos)
 
     g = jax.grad(f)(jnp.zeros(6))
     assert np.all(np.isfinite(np.asarray(g)))

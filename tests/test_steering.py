@@ -81,7 +81,7 @@ def test_heading_of_a_turned_body_and_the_feedback_torque():
 def test_heading_objective_rotates_distance_into_drift():
     from snakejax.control.gait import GaitConfig
 
-    short = dict(gait=GaitConfig(march_time=1.0, max_pause=0.5), n_cycles=1)
+    short = dict(gait=GaitConfig(march_time=0.8, max_pause=0.4), n_cycles=1)  # no 0.5 or 1: shares builds
     th = np.asarray(sj.lee2009())
     a = sj.evaluate(th, config=sj.ObjectiveConfig(**short))
     b = sj.evaluate(th, config=sj.ObjectiveConfig(heading=math.pi / 2, **short))
@@ -103,7 +103,9 @@ def test_steered_pitch_yaw_rollout_scores_on_bumps_and_files_round_trip(tmp_path
     spec = sj.WormSpec.pitch_yaw()
     lay = sj.ControllerLayout(n_muscles=5, steer_muscles=spec.yaw_muscles)
     theta = np.asarray(lay.sample(jax.random.PRNGKey(0), (3,)), float)
-    cfg = sj.ObjectiveConfig(gait=GaitConfig(march_time=1.0, max_pause=0.5), n_cycles=1)
+    # Numbers other than 0.5 and 1, so the kernel is the build of the CLI's bump test
+    # (tests/test_cli_evaluate.py, the shipped steer_bumps_seed1 on the default objective).
+    cfg = sj.ObjectiveConfig(gait=GaitConfig(march_time=0.8, max_pause=0.4), n_cycles=1)
     terrain = sj.Bumps(height=0.05, seed=2)
     out = sj.evaluate(theta, spec=spec, layout=lay, config=cfg, terrain=terrain, terrains=2)
     assert np.shape(out.score) == (3, 2) and np.all(np.isfinite(np.asarray(out.heading_error)) | np.asarray(out.blew_up))
@@ -130,7 +132,7 @@ def test_version_1_controller_files_still_load_and_score_exactly_as_before(tmp_p
     path = tmp_path / "v2.json"
     save_controller(path, saved.params, saved.layout, saved.spec)
     again = load_controller(path)
-    cfg = sj.ObjectiveConfig(gait=GaitConfig(march_time=1.0, max_pause=0.5), n_cycles=1)
+    cfg = sj.ObjectiveConfig(gait=GaitConfig(march_time=0.8, max_pause=0.4), n_cycles=1)  # the default's build
     a = sj.evaluate(saved.params, spec=saved.spec, layout=saved.layout, config=cfg)
     b = sj.evaluate(again.params, spec=again.spec, layout=again.layout, config=cfg)
     assert float(a.score) == float(b.score) and float(a.distance) == float(b.distance)

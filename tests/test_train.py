@@ -304,12 +304,14 @@ def test_animate_cli_renders_a_gif(tmp_path, capsys):
 def test_the_recorded_motion_is_the_scored_one():
     from snakejax.control.controller import lee2009
     from snakejax.control.gait import GaitConfig
+    from snakejax.physics.simulate import DEFAULT_DT
     from snakejax.task.evaluate import evaluate, evaluate_trajectory
     from snakejax.task.objective import ObjectiveConfig
 
     cfg = ObjectiveConfig(gait=GaitConfig(march_time=0.6, max_pause=0.3), n_cycles=2)
     scored = evaluate(lee2009(), config=cfg)
-    _, again, states = evaluate_trajectory(lee2009(), config=cfg)
+    # Every step recorded, as the figures record (one kernel build for both).
+    _, again, states = evaluate_trajectory(lee2009(), config=cfg, frame_dt=DEFAULT_DT)
     assert float(again.distance) == float(scored.distance)  # bit for bit: the picture is the scored run
     assert states.pos.shape[0] == 3 and states.batch_shape[0] > 20  # frames are the batch axis (time)
 
