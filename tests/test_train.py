@@ -437,7 +437,7 @@ def test_init_warm_starts_a_run_from_a_controller_file(tmp_path, capsys):
     hist = (run / "history.csv").read_text().splitlines()
     cfg = sj.ObjectiveConfig(gait=sj.GaitConfig(march_time=0.4, max_pause=0.2), n_cycles=1)
     own = float(np.asarray(sj.evaluate(src.params[None], spec=src.spec, layout=src.layout, config=cfg).score)[0])
-    best = float(dict(zip(hist[0].split(","), hist[1].split(",")))["best_speed"])
+    best = float(dict(zip(hist[0].split(","), hist[1].split(","), strict=True))["best_speed"])
     assert best >= np.float32(own)  # chain 0 is the file's controller itself
     capsys.readouterr()
     assert main(["train", *args, "--family", "muscles", "--init", "docs/controllers/slope02_wave_seed1.json",
