@@ -77,6 +77,7 @@ import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
 
 sys.path.insert(0, str(pathlib.Path(__file__).resolve().parent))
+import common  # noqa: E402
 import engine_ab  # noqa: E402
 from engine_ab import EngineAPI, cpu_info, package_info  # noqa: E402
 
@@ -171,14 +172,7 @@ def kernel_rollout(batch, dtype, n_steps, dt, threads, mode="forward"):
         full = -(-sj.horizon_steps(config, dt) // k)
         extra = dict(tape_mib_full_horizon=kern.tape_bytes(full) / 2**20, full_horizon_steps=full * k,
                      checkpoint_every=pair.checkpoint_every)
-    kern.numpy(args, shared, runs, threads=threads)
-    best = (np.inf, None)
-    for _ in range(3):
-        w0, c0 = time.perf_counter(), time.process_time()
-        kern.numpy(args, shared, runs, threads=threads)
-        w, c = time.perf_counter() - w0, time.process_time() - c0
-        best = min(best, (w, c), key=lambda x: x[0])
-    wall, cpu = best
+    _, wall, cpu = common.time_kernel(kern, args, shared, runs, threads)
     return dict(engine="kernel", impl="kernel", mode=mode, dtype=f.name, batch=batch, threads=threads, n_steps=work,
                 seconds=wall, cpu_seconds=cpu, candidate_steps_per_s=batch * work / wall,
                 candidate_steps_per_cpu_s=batch * work / cpu, compile_s=build_s, lanes=kern.lanes,

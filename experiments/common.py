@@ -64,6 +64,21 @@ def setup_jax(x64: bool = False, agg: bool = True):
     return jax
 
 
+def time_kernel(kern, lane_args, shared_args, n_steps: int, threads: int, repeats: int = 3):
+    """Call a built kernel directly (:meth:`snakejax.kernel.rollout.Kernel.numpy`, no XLA
+    dispatch) once to warm up, then ``repeats`` times.  Returns ``(outputs, wall s, CPU s)``
+    of the fastest call (CPU: ``time.process_time``, all threads)."""
+    import time
+
+    out = kern.numpy(lane_args, shared_args, n_steps, threads=threads)
+    best = (math.inf, math.inf)
+    for _ in range(repeats):
+        w0, c0 = time.perf_counter(), time.process_time()
+        kern.numpy(lane_args, shared_args, n_steps, threads=threads)
+        best = min(best, (time.perf_counter() - w0, time.process_time() - c0), key=lambda x: x[0])
+    return (out, *best)
+
+
 def objective_config(quick: bool = False, march_time=None, max_pause=None, n_cycles=None, **gait):
     """The study's :class:`~snakejax.ObjectiveConfig` (quick or the original's timing; explicit
     arguments override).  Extra keywords go to :class:`~snakejax.GaitConfig` (e.g. ``pause="pd"``).

@@ -5,8 +5,9 @@
 Alternates ``--rounds`` runs of the two versions (each in a fresh process, the other
 checkout first on ``PYTHONPATH``), so that drift of a shared machine hits both alike, and
 prints one JSON object: per version the candidate-steps per wall second and per CPU second of
-every run (best of 3 calls each; one thread; the default objective, worm and dt; float32),
-their medians, the ratio this/other, the CPU model and vector width.  Both versions build
+every run (the fastest of 3 calls after a warm-up, :func:`common.time_kernel`; one thread; the
+default objective, worm and dt; float32), their medians, the ratio this/other, the CPU model
+and vector width.  Both versions build
 (or take from the cache) their own library first; building is not timed.
 
 ``--measure`` (internal) runs one measurement in this process and prints its JSON.
@@ -20,7 +21,8 @@ import os
 import statistics
 import subprocess
 import sys
-import time
+
+import common  # experiments/ (this script's folder) is on sys.path
 
 
 def measure(batch: int) -> dict:
@@ -40,15 +42,9 @@ def measure(batch: int) -> dict:
     lanes = [th, np.zeros(batch, np.uint32)]
     shared = [np.asarray(x) for x in leaves] + [np.float32(sj.DEFAULT_DT)]
     n = sj.horizon_steps(cfg, sj.DEFAULT_DT)
-    out = kern.numpy(lanes, shared, n, threads=1)  # warm-up
-    wall, cpu = [], []
-    for _ in range(3):
-        t0, c0 = time.perf_counter(), time.process_time()
-        out = kern.numpy(lanes, shared, n, threads=1)
-        wall.append(time.perf_counter() - t0)
-        cpu.append(time.process_time() - c0)
+    out, wall, cpu = common.time_kernel(kern, lanes, shared, n, threads=1)
     steps = batch * n
-    return {"steps_per_s": steps / min(wall), "steps_per_cpu_s": steps / min(cpu),
+    return {"steps_per_s": steps / wall, "steps_per_cpu_s": steps / cpu,
             "score_sum": float(np.asarray(out.score, np.float64).sum()), "cpu": build.cpu_model(),
             "vector": build.vector_isa(), "source_bytes": len(kern.source)}
 

@@ -127,10 +127,10 @@ class Lowering:
     def const(self, value, dtype: str) -> str:
         """A splatted constant (a literal one deduplicated by its bits).
 
-        Numbers other than 0 (and ±1 for floats) are *lifted*: the source reads them from a
+        Numbers other than the :func:`_plain` ones are *lifted*: the source reads them from a
         per-dtype table that the caller passes as a shared input (:attr:`lifted`), so kernels
         that differ only in constants (another march time, cycle count, stiffer spring…) have
-        the same source and share one build.  0, float ±1 and masks stay literal, so the
+        the same source and share one build.  Plain numbers and masks stay literal, so the
         compiler still folds the identities (``x·1``, a select on a known mask).  Types wider
         than the kernel's float stay literal too (a float32 kernel is called where 64-bit
         arrays may not exist: ``jax_enable_x64`` off).
@@ -142,11 +142,12 @@ class Lowering:
         lift = dtype != "bool" and WIDTH[dtype] <= self.mask_width and not _plain(arr.item(), dtype)
         # A lifted constant gets a table entry per occurrence, never shared by value: equal
         # values in one configuration and unequal ones in another must give the same source.
-        key = (dtype, arr.tobytes()) if not lift else (dtype, len(self.consts))
-        if key in self._const_names:
+        key = (dtype, arr.tobytes())
+        if not lift and key in self._const_names:
             return self._const_names[key]
         name = f"k{len(self.consts)}"
-        self._const_names[key] = name
+        if not lift:
+            self._const_names[key] = name
         if dtype == "bool":
             expr = f"splat<vmask>({-1 if bool(arr) else 0})"
         elif lift:
@@ -157,7 +158,11 @@ class Lowering:
             expr = f"splat<{VEC[dtype]}>({_float_literal(arr.item(), dtype)})"
         else:
             suffix = {"int32": "", "uint32": "u", "int64": "LL", "uint64": "ULL"}[dtype]
-            expr = f"splat<{VEC[dtype]}>(({SCALAR[dtype]})({int(arr.item())}{suffix}))"
+            v = int(arr.item())
+            lit = f"({SCALAR[dtype]})({v}{suffix})" if not (dtype == "int32" and v == -(2**31)) else "INT32_MIN"
+            if dtype == "int64" and v == -(2**63):
+                lit = "INT64_MIN"
+            expr = f"splat<{VEC[dtype]}>({lit})"
         self.consts.append(f"  const {VEC[dtype]} {name} = {expr};")
         self.known[name] = arr.item()
         return name
@@ -670,13 +675,16 @@ class Lowering:
         return carries + ys_store
 
 
+_PLAIN_FLOATS = {d: (0.0, 0.5, -0.5, 1.0, -1.0, float(np.asarray(1 / 6, d))) for d in ("float32", "float64")}
+
+
 def _plain(x, dtype: str) -> bool:
     """Whether a constant stays a literal: 0 for integers; for floats 0, ±1, ±1/2 and 1/6 (the
     engine's own coefficients, used hundreds of times in a step: one table entry per use would
     crowd the L1 cache, measured 5 % slower) and tiny guards (|x| ≤ 1e-20)."""
-    if dtype not in ("float32", "float64"):
+    if dtype not in _PLAIN_FLOATS:
         return x == 0
-    return x in (0.0, 0.5, -0.5, 1.0, -1.0) or abs(x) <= 1e-20 or x == float(np.asarray(1 / 6, dtype))
+    return x in _PLAIN_FLOATS[dtype] or abs(x) <= 1e-20
 
 
 _TABLE = "ktable_"
@@ -716,7 +724,7 @@ def lower_function(closed_jaxpr, inputs: list[Port], float_dtype: str, name: str
     :class:`Port`s, how many loops run ``n_steps`` times, each per-thread buffer as ``(dtype,
     rows, size)`` (rows ``"n_steps"`` or a number), and the lifted constant tables as
     ``(Port, values)`` pairs: shared inputs ``in[len(inputs)], ...`` the caller must pass after
-    its own (see :meth:`Lowering.const`; the source itself holds no value but 0 and ±1).
+    its own (see :meth:`Lowering.const`; the source itself holds only the :func:`_plain` values).
     """
     jaxpr, consts = closed_jaxpr.jaxpr, closed_jaxpr.consts
     low = Lowering(float_dtype)
