@@ -250,21 +250,35 @@ def test_build_cache_reuses_the_library(monkeypatch, tmp_path):
     assert sorted(p.suffix for p in tmp_path.iterdir() if p.name.startswith(lib.stem)) == [".cc", ".lock", ".so"]
 
 
-@needs_kernel
-def test_gradient_kernel_matches_jax_and_finite_differences():
-    """The value-and-gradient kernel (jax.grad through kernel_objective's custom_vjp) equals
-    the JAX engine's checkpointed reverse mode in float64 and agrees with central differences
-    where the rollout is smooth; its value is the rollout kernel's, bit for bit.  A 4-segment
-    worm keeps the build short."""
+@pytest.fixture(scope="module")
+def grad_problem():
+    """The gradient checks' 4-segment worm on a 0.05 slope, its short objective, and a
+    JAX-engine ledger over it: the float64 reverse-mode reference, compiled once (chunks of 4)
+    for the gradient and ledger tests below."""
     import sys
 
+    from snakejax.search.ledger import Ledger
     from snakejax.task.evaluate import ground_system
-    from snakejax.task.gradients import kernel_objective
 
     sys.path.insert(0, os.path.join(os.path.dirname(__file__), "..", "experiments"))
     from engine_ab import short_objective
 
     cfg, spec = short_objective(), sj.WormSpec(n_segments=4, n_muscles=3)
+    system = ground_system(spec, sj.ContactParams(), 0.05, jnp.float64)
+    n = sj.horizon_steps(cfg, DT)
+    return cfg, spec, system, n, Ledger(system, DT, n, LAYOUT, cfg, chunk=4, engine="jax")
+
+
+@needs_kernel
+def test_gradient_kernel_matches_jax_and_finite_differences(grad_problem):
+    """The value-and-gradient kernel (jax.grad through kernel_objective's custom_vjp) equals
+    the JAX engine's checkpointed reverse mode (:func:`snakejax.rollout_value_and_grad`, here
+    through the JAX ledger) in float64 and agrees with central differences where the rollout
+    is smooth; its value is the rollout kernel's, bit for bit.  A 4-segment worm keeps the
+    build short."""
+    from snakejax.task.gradients import kernel_objective
+
+    cfg, spec, _, _, reference = grad_problem
     fobj = kernel_objective(spec=spec, config=cfg, dtype="float64", slope=0.05, dt=DT)
     th = _thetas(8, seed=4)
     value = np.asarray(fobj(th))
@@ -274,12 +288,10 @@ def test_gradient_kernel_matches_jax_and_finite_differences():
     v2, g2 = fobj.value_and_grad(th)
     np.testing.assert_array_equal(np.asarray(v2), value)
     np.testing.assert_array_equal(np.asarray(g2), grad)
-    system = ground_system(spec, sj.ContactParams(), 0.05, jnp.float64)
-    out, g_jax = sj.rollout_value_and_grad(system, jnp.asarray(th), DT, sj.horizon_steps(cfg, DT),
-                                           config=cfg)
-    assert np.abs(np.asarray(g_jax)).max() > 0
-    np.testing.assert_allclose(value, np.asarray(out.surrogate), rtol=0, atol=1e-10)
-    np.testing.assert_allclose(grad, np.asarray(g_jax), rtol=1e-8, atol=1e-8 * np.abs(np.asarray(g_jax)).max())
+    surrogate, _, g_jax = reference.evaluate(th, gradient=True)
+    assert np.abs(g_jax).max() > 0
+    np.testing.assert_allclose(value, surrogate, rtol=0, atol=1e-10)
+    np.testing.assert_allclose(grad, g_jax, rtol=1e-8, atol=1e-8 * np.abs(g_jax).max())
     checked = 0
     for j in (0, 3, 10):  # weights (the period has kinks, see snakejax.task.gradients)
         fd = {}
@@ -303,26 +315,17 @@ def test_unusable_cache_falls_back_to_the_temporary_directory(monkeypatch, tmp_p
 
 
 @needs_kernel
-def test_ledger_runs_the_kernel_and_agrees_with_the_jax_engine():
+def test_ledger_runs_the_kernel_and_agrees_with_the_jax_engine(grad_problem):
     """The optimizer comparison's ledger takes the fused kernels where they run its system
     (the 4-segment worm of the gradient test above, so the builds are shared): values and
     gradients equal the JAX engine's in float64, every row is recorded once, and a system
     whose leaves differ from its spec's stays on the JAX engine."""
-    import sys
-
     import equinox as eqx
 
     from snakejax.search.ledger import Ledger
-    from snakejax.task.evaluate import ground_system
 
-    sys.path.insert(0, os.path.join(os.path.dirname(__file__), "..", "experiments"))
-    from engine_ab import short_objective
-
-    cfg, spec = short_objective(), sj.WormSpec(n_segments=4, n_muscles=3)
-    system = ground_system(spec, sj.ContactParams(), 0.05, jnp.float64)
-    n = sj.horizon_steps(cfg, DT)
+    cfg, _, system, n, plain = grad_problem
     fast = Ledger(system, DT, n, LAYOUT, cfg, chunk=4)
-    plain = Ledger(system, DT, n, LAYOUT, cfg, chunk=4, engine="jax")
     assert fast.engine == "kernel" and plain.engine == "jax"
     th = _thetas(5, seed=4)
     s_k, sc_k, g_k = fast.evaluate(th, run_id=1, gradient=True)

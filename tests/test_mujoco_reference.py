@@ -197,9 +197,11 @@ def _setup(name: str, seed: int):
 
 
 @pytest.mark.parametrize("name,seed", [
-    # custom_axes (oblique hinge, tilted start) is slow; yaw_at (a yaw hinge among pitch ones)
-    # covers the yaw axis in the default suite, pitch_yaw (alternating) runs with -m slow.
-    ("default", 0), pytest.param("six_segments", 1, marks=pytest.mark.slow),
+    # One case in the default suite: yaw_at, the original 10-segment worm with hinges 1 and 7
+    # turned to yaw, runs every code path of the original worm's pitch hinges and the yaw axis
+    # as well.  The original worm itself (default), six segments, custom_axes (oblique hinge,
+    # tilted start) and pitch_yaw (alternating) run with -m slow.
+    pytest.param("default", 0, marks=pytest.mark.slow), pytest.param("six_segments", 1, marks=pytest.mark.slow),
     pytest.param("custom_axes", 2, marks=pytest.mark.slow), pytest.param("pitch_yaw", 3, marks=pytest.mark.slow),
     ("yaw_at", 6),
 ])

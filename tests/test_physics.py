@@ -148,28 +148,33 @@ def test_rest_on_flat_ground():
     assert float(traj.final.pos[2]) == pytest.approx(0.5, abs=0.005)
 
 
-@pytest.mark.parametrize("slope", [0.5, 1.2])
-def test_incline_stick_and_slide(slope):
+def test_incline_stick_and_slide():
     """Below atan(μ) the passive worm stays put (creep < 1e-2 over 5 s); above, it slides with
-    acceleration g(sin θ − μ cos θ) within 5%."""
-    mu = 1.0
-    system = sj.make_system(terrain=sj.Plane(slope), contact=sj.ContactParams(friction=mu), dtype=F64)
+    acceleration g(sin θ − μ cos θ) within 5%.  Both slopes are one batch, a plane per
+    candidate (one compiled program)."""
+    import equinox as eqx
+
+    mu, slopes = 1.0, np.array([0.5, 1.2])
+    planes = eqx.tree_at(lambda t: t.slope, sj.Plane(0.0), jnp.asarray(slopes))
+    system = sj.make_system(terrain=planes, contact=sj.ContactParams(friction=mu), dtype=F64)
     s0 = sj.initial_state(system)
+    assert s0.batch_shape == (2,)
     dt = sj.DEFAULT_DT
     n = int(round(5.0 / dt))
-    traj = sj.simulate(system, s0, _zeros(9), dt, n, stride=n // 50)
-    assert not bool(traj.blew_up)
-    th = np.arctan(slope)
-    uphill = np.array([np.cos(th), 0.0, np.sin(th)])
-    disp = np.asarray(traj.states.pos - s0.pos) @ uphill
-    t = np.asarray(traj.states.time)
-    if np.tan(th) < mu:
-        assert np.abs(disp).max() < 1e-2
-    else:
-        expected = 9.81 * (np.sin(th) - mu * np.cos(th))
-        late = t > 1.0
-        acc = 2 * np.polyfit(t[late], disp[late], 2)[0]
-        assert acc == pytest.approx(-expected, rel=0.05)
+    traj = sj.simulate(system, s0, lambda t: jnp.zeros((9, 2)), dt, n, stride=n // 50)
+    assert not np.asarray(traj.blew_up).any()
+    t = np.asarray(traj.states.time)[:, 0]
+    for lane, slope in enumerate(slopes):
+        th = np.arctan(slope)
+        uphill = np.array([np.cos(th), 0.0, np.sin(th)])
+        disp = (np.asarray(traj.states.pos)[..., lane] - np.asarray(s0.pos)[..., lane]) @ uphill
+        if np.tan(th) < mu:
+            assert np.abs(disp).max() < 1e-2
+        else:
+            expected = 9.81 * (np.sin(th) - mu * np.cos(th))
+            late = t > 1.0
+            acc = 2 * np.polyfit(t[late], disp[late], 2)[0]
+            assert acc == pytest.approx(-expected, rel=0.05)
 
 
 def test_planar_symmetry():

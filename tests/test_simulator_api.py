@@ -81,16 +81,18 @@ def test_bad_simulation_input_is_named():
 
 
 def test_blow_up_is_detected_and_frozen():
-    """An absurdly stiff contact at a large dt explodes: flagged, with a finite frozen state."""
-    system = sj.make_system(contact=sj.ContactParams(stiffness=1e7, damping=0.0), dtype=F64)
+    """An absurdly stiff contact at a large dt explodes: flagged, with a finite frozen state
+    (a 3-segment worm: the check is the same for any length, and compiles faster)."""
+    system = sj.make_system(SMALL, contact=sj.ContactParams(stiffness=1e7, damping=0.0), dtype=F64)
     s0 = sj.initial_state(system, clearance=0.2)
-    traj = sj.simulate(system, s0, lambda t: jnp.zeros(9), 1e-2, 200, stride=10)
+    traj = sj.simulate(system, s0, lambda t: jnp.zeros(SMALL.n_joints), 1e-2, 200, stride=10)
     assert bool(traj.blew_up)
     assert np.isfinite(float(traj.blowup_time)) and float(traj.blowup_time) <= 2.0
     assert all(np.all(np.isfinite(np.asarray(x))) for x in jax.tree_util.tree_leaves(traj.final))
     with pytest.raises(FloatingPointError, match="blew up"):
         traj.raise_if_blew_up()
-    ok = sj.simulate(sj.make_system(dtype=F64), sj.initial_state(sj.make_system(dtype=F64)), lambda t: jnp.zeros(9), 2e-3, 20)
+    plain = sj.make_system(SMALL, dtype=F64)
+    ok = sj.simulate(plain, sj.initial_state(plain), lambda t: jnp.zeros(SMALL.n_joints), 2e-3, 20)
     assert not bool(ok.blew_up) and float(ok.blowup_time) == np.inf
     ok.raise_if_blew_up()
 
@@ -164,12 +166,19 @@ def test_native_batch_equals_vmap_over_single_candidates():
 
 
 def test_float32_runs_and_agrees_with_float64():
-    s32 = sj.make_system(dtype=jnp.float32)
-    s64 = sj.make_system(dtype=F64)
-    x32 = _final_x(s32, sj.initial_state(s32), 20.0)
-    x64 = _final_x(s64, sj.initial_state(s64), 20.0)
-    assert x32.dtype == jnp.float32
-    assert float(x32) == pytest.approx(float(x64), abs=1e-3)
+    """The engine in float32 follows float64 over 100 contact steps of a travelling wave (a
+    3-segment worm; the default worm's float32 engine is checked against float64 in
+    tests/test_kernel.py)."""
+    final = {}
+    for dtype in (jnp.float32, F64):
+        system = sj.make_system(SMALL, dtype=dtype)
+        final[dtype] = sj.simulate(system, sj.initial_state(system), wave(20.0, PHASE[: SMALL.n_joints]), 2e-3, 100,
+                                   stride=100).final
+    f32, f64 = final[jnp.float32], final[F64]
+    assert f32.q.dtype == f32.pos.dtype == jnp.float32
+    assert np.abs(np.asarray(f64.q)).max() > 0.1  # the joints really moved
+    np.testing.assert_allclose(np.asarray(f32.q, np.float64), np.asarray(f64.q), rtol=0, atol=1e-5)
+    np.testing.assert_allclose(np.asarray(f32.pos, np.float64), np.asarray(f64.pos), rtol=0, atol=1e-5)
 
 
 # Reverse mode through the unrolled engine compiles slowly for the default worm (about 3x the

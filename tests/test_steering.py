@@ -81,18 +81,23 @@ def test_heading_of_a_turned_body_and_the_feedback_torque():
 def test_heading_objective_rotates_distance_into_drift():
     from snakejax.control.gait import GaitConfig
 
-    short = dict(gait=GaitConfig(march_time=0.8, max_pause=0.4), n_cycles=1)  # no 0.5 or 1: shares builds
+    # One program structure for all three runs: no 0.5 or 1 in the gait, both headings off 0
+    # (heading 0 measures along Terrain.uphill, another program), and a nonzero penalty each
+    # time (penalty 0 drops the term), so only the kernel's constant tables differ.
+    short = dict(gait=GaitConfig(march_time=0.8, max_pause=0.4), n_cycles=1)
     th = np.asarray(sj.lee2009())
-    a = sj.evaluate(th, config=sj.ObjectiveConfig(**short))
-    b = sj.evaluate(th, config=sj.ObjectiveConfig(heading=math.pi / 2, **short))
+    psi = 0.3
+    a = sj.evaluate(th, config=sj.ObjectiveConfig(heading=psi, heading_penalty=0.2, **short))
+    b = sj.evaluate(th, config=sj.ObjectiveConfig(heading=psi + math.pi / 2, heading_penalty=0.2, **short))
     # An open-loop controller moves the same way; only the measuring direction turns.
     assert float(b.distance) == pytest.approx(float(a.lateral_drift), abs=1e-5)
     assert float(b.lateral_drift) == pytest.approx(-float(a.distance), abs=1e-5)
     assert float(b.heading_error) == pytest.approx(float(a.heading_error) - math.pi / 2, abs=1e-5)
-    assert float(a.heading_error) == pytest.approx(0.0, abs=1e-6)  # a pitch-only worm keeps its heading
+    assert float(a.heading_error) == pytest.approx(-psi, abs=1e-6)  # a pitch-only worm keeps heading 0
     assert 0.0 <= float(a.pause_bend) <= math.pi
-    c = sj.evaluate(th, config=sj.ObjectiveConfig(heading=math.pi / 2, heading_penalty=0.25, **short))
-    assert float(c.score) == pytest.approx(float(b.score) - 0.25 * abs(float(b.heading_error)), abs=1e-6)
+    assert float(a.score) == pytest.approx(float(a.speed) - 0.2 * psi, abs=1e-6)  # it did not fall
+    c = sj.evaluate(th, config=sj.ObjectiveConfig(heading=psi + math.pi / 2, heading_penalty=0.7, **short))
+    assert float(c.score) == pytest.approx(float(b.score) - 0.5 * abs(float(b.heading_error)), abs=1e-6)
     with pytest.raises(ValueError, match="heading_penalty must be finite and >= 0"):
         sj.ObjectiveConfig(heading_penalty=-1.0)
 
