@@ -178,9 +178,11 @@ def test_lanes_are_independent_of_batch_position_size_and_threads():
 
 @needs_kernel
 def test_blowups_are_flagged_as_in_the_jax_engine():
-    th = _thetas(16, seed=3)
+    # The batch, horizon and dtype of test_rollout_matches_jax_engine: the contact and dt are
+    # traced, so both engines' programs are that test's.
+    th = _thetas(64, seed=3)
     stiff = sj.ContactParams(stiffness=5e5, damping=10.0)
-    kw = dict(n_steps=400, dt=0.01, contact=stiff, dtype="float64", validate=True)
+    kw = dict(n_steps=250, dt=0.01, contact=stiff, dtype="float64", validate=True)
     k = ev.evaluate(th, engine="kernel", **kw)
     j = ev.evaluate(th, engine="jax", **kw)
     assert np.asarray(j.blew_up).all()
@@ -225,15 +227,16 @@ def test_missing_compiler_warns_once_and_falls_back(monkeypatch, tmp_path):
     monkeypatch.setenv("SNAKEJAX_CACHE", str(tmp_path / "cache"))
     monkeypatch.delenv("SNAKEJAX_KERNEL", raising=False)
     monkeypatch.setattr(build, "_warned", set())
-    ev.kernel_evaluator.cache_clear()
-    config = sj.ObjectiveConfig(n_cycles=1)  # a configuration no other test has built
+    ev.kernel_evaluator.cache_clear()  # no kernel in memory, none in the empty cache folder
+    # The batch, horizon and dtype of test_rollout_matches_jax_engine: the JAX program is that test's.
+    th, kw = _thetas(64, seed=1), dict(n_steps=250, dtype="float64")
     try:
         with pytest.warns(RuntimeWarning, match="no C\\+\\+ compiler"):
-            auto = ev.evaluate(lee2009(), n_steps=150, config=config)
-        jx = ev.evaluate(lee2009(), n_steps=150, config=config, engine="jax")
-        assert float(auto.distance) == float(jx.distance)
+            auto = ev.evaluate(th, **kw)
+        jx = ev.evaluate(th, engine="jax", **kw)
+        np.testing.assert_array_equal(np.asarray(auto.distance), np.asarray(jx.distance))
         with pytest.raises(build.KernelUnavailable, match="no C\\+\\+ compiler"):
-            ev.evaluate(lee2009(), n_steps=150, config=config, engine="kernel")
+            ev.evaluate(th, engine="kernel", **kw)
     finally:
         ev.kernel_evaluator.cache_clear()
 

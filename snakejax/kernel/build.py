@@ -47,6 +47,17 @@ def compiler() -> str | None:
     return None
 
 
+def require_compiler() -> str:
+    """The compiler :func:`build` will use; raises :class:`KernelUnavailable` if the kernel is
+    disabled or no compiler is found (checked before any code is generated)."""
+    if not enabled():
+        raise KernelUnavailable("the kernel is disabled (SNAKEJAX_KERNEL=0)")
+    cxx = compiler()
+    if cxx is None:
+        raise KernelUnavailable("no C++ compiler found (set CXX, or install g++)")
+    return cxx
+
+
 @functools.lru_cache(maxsize=1)
 def compiler_version(cxx: str) -> str:
     return subprocess.run([cxx, "--version"], capture_output=True, text=True, check=True).stdout.splitlines()[0]
@@ -200,11 +211,7 @@ def library_key(source: str) -> str:
 def build(source: str, libs: tuple[str, ...] = ()) -> pathlib.Path:
     """The shared library of ``source``: from the cache, or compiled now (minutes for a
     large kernel; one process builds while the others wait)."""
-    if not enabled():
-        raise KernelUnavailable("the kernel is disabled (SNAKEJAX_KERNEL=0)")
-    cxx = compiler()
-    if cxx is None:
-        raise KernelUnavailable("no C++ compiler found (set CXX, or install g++)")
+    cxx = require_compiler()
     try:
         key = library_key(source + " ".join(libs))
     except (OSError, subprocess.SubprocessError) as e:

@@ -153,6 +153,7 @@ def generate(fn, lane_examples, shared_examples, dtype):
 
 def make_kernel(fn, lane_examples, shared_examples, dtype) -> Kernel:
     """Generate, build (cached) and register the kernel of ``fn``."""
+    build.require_compiler()  # before the seconds of tracing and lowering
     src, ins, outs, tree, tapes, constants = generate(fn, lane_examples, shared_examples, dtype)
     lanes = lanes_for(dtype)
     bits = 8 * jnp.dtype(dtype).itemsize
