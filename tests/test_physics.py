@@ -58,9 +58,12 @@ def test_free_fall_matches_parabola_to_first_order():
     # Candidate 0 after 1000 steps (t = 2 s): still the discrete parabola.
     z2 = float(traj.final.pos[2, 0])
     assert abs(z2 - (float(s0.pos[2]) - 0.5 * g * 4.0)) == pytest.approx(0.5 * g * 2.0 * 2e-3, rel=1e-6)
-    # RK4 integrates the parabola exactly.
-    traj = _rk4_compiled(lambda s: sj.simulate(system, s, _zeros(9), 1e-2, 100, stride=100, method="rk4"), s0)
-    assert float(traj.final.pos[2]) == pytest.approx(float(s0.pos[2]) - 0.5 * g, abs=1e-9)
+    # RK4 integrates the parabola exactly (a 2-segment worm: the integrator does not care, and
+    # its RK4 graph compiles in a fraction of the 10-segment one's time).
+    pair = sj.make_system(sj.WormSpec(n_segments=2, n_muscles=1), dtype=F64)
+    p0 = sj.initial_state(pair, clearance=50.0)
+    traj = _rk4_compiled(lambda s: sj.simulate(pair, s, _zeros(1), 1e-2, 100, stride=100, method="rk4"), p0)
+    assert float(traj.final.pos[2]) == pytest.approx(float(p0.pos[2]) - 0.5 * g, abs=1e-9)
 
 
 @pytest.fixture(scope="module")
