@@ -179,7 +179,8 @@ def test_surrogate_gradient_with_smooth_switching():
         return rollout(system, layout.from_unconstrained(z), DT, n, layout=layout, config=cfg).surrogate
 
     z = layout.to_unconstrained(jnp.asarray(lee2009(), F32))
-    value, grad = jax.jit(jax.value_and_grad(f))(z)
+    vg = jax.jit(jax.value_and_grad(f))  # one program for the gradient and the differences below
+    value, grad = vg(z)
     assert np.isfinite(float(value)) and np.all(np.isfinite(grad))
     assert float(jnp.linalg.norm(grad)) > 1e-3
     # The period's gradient matches a central difference.  (The small worm's surrogate is rough
@@ -187,5 +188,5 @@ def test_surrogate_gradient_with_smooth_switching():
     # difference equals the gradient to 1e-8, and float32 to about 2 %.)
     h = 1e-4
     e = jnp.zeros_like(z).at[-1].set(h)
-    fd = (jax.jit(f)(z + e) - jax.jit(f)(z - e)) / (2 * h)
+    fd = (vg(z + e)[0] - vg(z - e)[0]) / (2 * h)
     np.testing.assert_allclose(grad[-1], fd, rtol=0.1)

@@ -210,10 +210,10 @@ def test_gradient_matches_central_differences_on_ground(model):
     """Short-horizon COM advance on the ground, both friction models."""
     system = sj.make_system(GRAD_SPEC, contact=sj.ContactParams(friction_model=model), dtype=F64)
     s0 = sj.initial_state(system)
-    f = jax.jit(lambda a: _final_x(system, s0, a, n=60))
-    g = float(jax.jit(jax.grad(f))(20.0))
+    vg = jax.jit(jax.value_and_grad(lambda a: _final_x(system, s0, a, n=60)))  # one program for both
+    g = float(vg(20.0)[1])
     h = 1e-5
-    fd = float((f(20.0 + h) - f(20.0 - h)) / (2 * h))
+    fd = float((vg(20.0 + h)[0] - vg(20.0 - h)[0]) / (2 * h))
     assert np.isfinite(g) and abs(g) > 1e-6
     assert g == pytest.approx(fd, rel=1e-3, abs=1e-7)
 

@@ -128,10 +128,10 @@ def test_gradient_through_bump_contact_matches_finite_differences():
         tr = sj.simulate(system, s0, a * base, 2e-3, n)
         return tr.final.pos[0] + 0.3 * tr.final.pos[1]
 
-    g = jax.jit(jax.grad(advance))(1.0)
-    f = jax.jit(advance)
+    vg = jax.jit(jax.value_and_grad(advance))  # one program for the gradient and the differences
+    g = vg(1.0)[1]
     h = 1e-5
-    fd = (f(1.0 + h) - f(1.0 - h)) / (2 * h)
+    fd = (vg(1.0 + h)[0] - vg(1.0 - h)[0]) / (2 * h)
     assert abs(float(g)) > 1e-4
     np.testing.assert_allclose(float(g), float(fd), rtol=1e-4, atol=1e-8)
 
