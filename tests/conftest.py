@@ -15,15 +15,19 @@ if _cache:
 
 
 # The longest files first, so that the two xdist workers (``--dist loadfile``) finish together.
-_LONGEST_FIRST = (
-    "test_notebooks.py",
+_LONGEST_FIRST = (  # worker-seconds per file, measured in a profiled two-worker run, largest first
     "test_train.py",
-    "test_gradient_vs_annealing.py",
+    "test_kernel.py",
+    "test_physics.py",
     "test_engine.py",
+    "test_terrain.py",
+    "test_gait.py",
     "test_simulator_api.py",
-    "test_mujoco_reference.py",
-    "test_experiments.py",
+    "test_anneal.py",
+    "test_steering.py",
+    "test_notebooks.py",
     "test_evaluate.py",
+    "test_optimize.py",
 )
 
 

@@ -249,7 +249,9 @@ def test_build_cache_reuses_the_library(monkeypatch, tmp_path):
     lib = build.build(src, libs=("-lm",))
     stamp = os.stat(lib).st_mtime_ns
     assert build.build(src, libs=("-lm",)) == lib and os.stat(lib).st_mtime_ns == stamp
-    assert build.build(src + "\n// changed\n", libs=("-lm",)) != lib
+    # Another source is another library (its key names the file; building it would take as long).
+    assert lib.name == f"snakejax_{build.library_key(src + '-lm')}.so"  # source + " ".join(libs)
+    assert build.library_key(src + "\n// changed\n-lm") != build.library_key(src + "-lm")
     assert sorted(p.suffix for p in tmp_path.iterdir() if p.name.startswith(lib.stem)) == [".cc", ".lock", ".so"]
 
 
