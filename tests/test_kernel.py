@@ -228,6 +228,8 @@ def test_missing_compiler_warns_once_and_falls_back(monkeypatch, tmp_path):
     monkeypatch.delenv("SNAKEJAX_KERNEL", raising=False)
     monkeypatch.setattr(build, "_warned", set())
     ev.kernel_evaluator.cache_clear()  # no kernel in memory, none in the empty cache folder
+    # The compiler is looked for before any code is generated (seconds of tracing and lowering).
+    monkeypatch.setattr(kr, "generate", lambda *a, **k: pytest.fail("kernel code generated without a compiler"))
     # The batch, horizon and dtype of test_rollout_matches_jax_engine: the JAX program is that test's.
     th, kw = _thetas(64, seed=1), dict(n_steps=250, dtype="float64")
     try:
