@@ -159,9 +159,8 @@ class Lowering:
         else:
             suffix = {"int32": "", "uint32": "u", "int64": "LL", "uint64": "ULL"}[dtype]
             v = int(arr.item())
-            lit = f"({SCALAR[dtype]})({v}{suffix})" if not (dtype == "int32" and v == -(2**31)) else "INT32_MIN"
-            if dtype == "int64" and v == -(2**63):
-                lit = "INT64_MIN"
+            # The most negative value has no literal of its own type (its magnitude overflows).
+            lit = _INT_MIN_NAMES.get((dtype, v), f"({SCALAR[dtype]})({v}{suffix})")
             expr = f"splat<{VEC[dtype]}>({lit})"
         self.consts.append(f"  const {VEC[dtype]} {name} = {expr};")
         self.known[name] = arr.item()
@@ -674,6 +673,8 @@ class Lowering:
         self.emit("}")
         return carries + ys_store
 
+
+_INT_MIN_NAMES = {("int32", -(2**31)): "INT32_MIN", ("int64", -(2**63)): "INT64_MIN"}
 
 _PLAIN_FLOATS = {d: (0.0, 0.5, -0.5, 1.0, -1.0, float(np.asarray(1 / 6, d))) for d in ("float32", "float64")}
 

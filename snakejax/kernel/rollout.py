@@ -161,9 +161,7 @@ def make_kernel(fn, lane_examples, shared_examples, dtype) -> Kernel:
     try:  # glibc's libmvec for sin, cos, exp, ...; without it, libm per lane
         source = build.compose(src, ins, outs, lanes, bits, mvec=True)
         lib = build.build(source, libs=("-lmvec", "-lm"))
-    except build.KernelUnavailable:
-        if not build.enabled() or build.compiler() is None:
-            raise
+    except build.KernelUnavailable:  # the compiler is there (checked above): retry without libmvec
         source = build.compose(src, ins, outs, lanes, bits, mvec=False)
         lib = build.build(source, libs=("-lm",))
     seconds = time.perf_counter() - t0
