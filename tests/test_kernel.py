@@ -23,6 +23,10 @@ LAYOUT = ControllerLayout(n_muscles=3)
 DT = 2e-3
 """The step of the kernel-vs-JAX and gradient checks (they test the engines' agreement, not the
 default dt, and cost 4x fewer steps at 2 ms than at the 0.5-ms default)."""
+PARITY = dict(n_steps=250, dtype="float64")
+PARITY_BATCH = 64
+"""Horizon, dtype and batch of the rollout parity test's float64 JAX program; the blow-up and
+missing-compiler tests use them too (contact and dt are traced), so they compile nothing new."""
 
 
 def _thetas(n, seed=0):
@@ -109,9 +113,9 @@ def test_unsupported_primitive_is_named():
 def test_rollout_matches_jax_engine(ground):
     """250 steps with contact, stiction (anchor friction), joint limits and a slope or bumps:
     float64 kernel = float64 JAX engine to 1e-9; float32 kernel as close to float64 as JAX."""
-    th = _thetas(64, seed=1)
-    ref = ev.evaluate(th, n_steps=250, dtype="float64", engine="jax", **ground)
-    k64 = ev.evaluate(th, n_steps=250, dtype="float64", engine="kernel", **ground)
+    th = _thetas(PARITY_BATCH, seed=1)
+    ref = ev.evaluate(th, engine="jax", **PARITY, **ground)
+    k64 = ev.evaluate(th, engine="kernel", **PARITY, **ground)
     assert not np.asarray(ref.blew_up).any()
     for name in ("distance", "lateral_drift", "max_roll", "heading_error", "pause_bend"):
         np.testing.assert_allclose(np.asarray(getattr(k64, name)), np.asarray(getattr(ref, name)), rtol=0, atol=1e-9)
@@ -124,19 +128,34 @@ def test_rollout_matches_jax_engine(ground):
     assert err_k <= 2 * err_j + 1e-7, (err_k, err_j)
 
 
+@pytest.fixture(scope="module")
+def grad_problem():
+    """The gradient checks' 4-segment worm on a 0.05 slope, its short objective, and a
+    JAX-engine ledger over it: the float64 reverse-mode reference, compiled once (chunks of 4)
+    for the gradient and ledger tests below."""
+    import sys
+
+    from snakejax.search.ledger import Ledger
+    from snakejax.task.evaluate import ground_system
+
+    sys.path.insert(0, os.path.join(os.path.dirname(__file__), "..", "experiments"))
+    from engine_ab import short_objective
+
+    cfg, spec = short_objective(), sj.WormSpec(n_segments=4, n_muscles=3)
+    system = ground_system(spec, sj.ContactParams(), 0.05, jnp.float64)
+    n = sj.horizon_steps(cfg, DT)
+    return cfg, spec, system, n, Ledger(system, DT, n, LAYOUT, cfg, chunk=4, engine="jax")
+
+
 @needs_kernel
-def test_programs_differing_only_in_numbers_share_one_library():
+def test_programs_differing_only_in_numbers_share_one_library(grad_problem):
     """Constants are read from run-time tables (codegen.Lowering.const): two pause gains of
     the gradient test's 4-segment worm and objective have one C++ source and one library (the
     gradient test's), and the second kernel still equals the JAX engine with its own gain; a
     plain number (0.5 here) stays a literal shared by value, others get an entry per use."""
     import dataclasses
-    import sys
 
-    sys.path.insert(0, os.path.join(os.path.dirname(__file__), "..", "experiments"))
-    from engine_ab import short_objective
-
-    spec, base = sj.WormSpec(n_segments=4, n_muscles=3), short_objective()
+    base, spec = grad_problem[:2]
     th = _thetas(8, seed=5)
     kw = dict(spec=spec, n_steps=300, dt=DT, slope=0.05, dtype="float64")  # the pause starts at step 250
     runs = []
@@ -178,11 +197,9 @@ def test_lanes_are_independent_of_batch_position_size_and_threads():
 
 @needs_kernel
 def test_blowups_are_flagged_as_in_the_jax_engine():
-    # The batch, horizon and dtype of test_rollout_matches_jax_engine: the contact and dt are
-    # traced, so both engines' programs are that test's.
-    th = _thetas(64, seed=3)
+    th = _thetas(PARITY_BATCH, seed=3)  # both engines' programs are the parity test's
     stiff = sj.ContactParams(stiffness=5e5, damping=10.0)
-    kw = dict(n_steps=250, dt=0.01, contact=stiff, dtype="float64", validate=True)
+    kw = dict(dt=0.01, contact=stiff, validate=True, **PARITY)
     k = ev.evaluate(th, engine="kernel", **kw)
     j = ev.evaluate(th, engine="jax", **kw)
     assert np.asarray(j.blew_up).all()
@@ -230,8 +247,7 @@ def test_missing_compiler_warns_once_and_falls_back(monkeypatch, tmp_path):
     ev.kernel_evaluator.cache_clear()  # no kernel in memory, none in the empty cache folder
     # The compiler is looked for before any code is generated (seconds of tracing and lowering).
     monkeypatch.setattr(kr, "generate", lambda *a, **k: pytest.fail("kernel code generated without a compiler"))
-    # The batch, horizon and dtype of test_rollout_matches_jax_engine: the JAX program is that test's.
-    th, kw = _thetas(64, seed=1), dict(n_steps=250, dtype="float64")
+    th, kw = _thetas(PARITY_BATCH, seed=1), PARITY  # the JAX program is the parity test's
     try:
         with pytest.warns(RuntimeWarning, match="no C\\+\\+ compiler"):
             auto = ev.evaluate(th, **kw)
@@ -255,25 +271,6 @@ def test_build_cache_reuses_the_library(monkeypatch, tmp_path):
     assert lib.name == f"snakejax_{build.library_key(src + '-lm')}.so"  # source + " ".join(libs)
     assert build.library_key(src + "\n// changed\n-lm") != build.library_key(src + "-lm")
     assert sorted(p.suffix for p in tmp_path.iterdir() if p.name.startswith(lib.stem)) == [".cc", ".lock", ".so"]
-
-
-@pytest.fixture(scope="module")
-def grad_problem():
-    """The gradient checks' 4-segment worm on a 0.05 slope, its short objective, and a
-    JAX-engine ledger over it: the float64 reverse-mode reference, compiled once (chunks of 4)
-    for the gradient and ledger tests below."""
-    import sys
-
-    from snakejax.search.ledger import Ledger
-    from snakejax.task.evaluate import ground_system
-
-    sys.path.insert(0, os.path.join(os.path.dirname(__file__), "..", "experiments"))
-    from engine_ab import short_objective
-
-    cfg, spec = short_objective(), sj.WormSpec(n_segments=4, n_muscles=3)
-    system = ground_system(spec, sj.ContactParams(), 0.05, jnp.float64)
-    n = sj.horizon_steps(cfg, DT)
-    return cfg, spec, system, n, Ledger(system, DT, n, LAYOUT, cfg, chunk=4, engine="jax")
 
 
 @needs_kernel
