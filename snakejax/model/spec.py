@@ -50,6 +50,9 @@ JOINT_PATTERNS = ("pitch", "pitch-yaw", "yaw-at:J,K,...")
 """Joint-axis patterns of :attr:`WormSpec.joints` (the last with the yaw joints listed, e.g.
 ``"yaw-at:1,7"``)."""
 
+STOP_LAWS = ("one-sided", "symmetric")
+"""Joint-stop laws of :attr:`WormSpec.stop_law`."""
+
 PITCH_AXIS, YAW_AXIS = (0.0, 1.0, 0.0), (0.0, 0.0, 1.0)
 
 
@@ -104,10 +107,15 @@ class WormSpec:
         muscle_map: (n_joints, n_muscles) gain from muscle torque to joint torque; ``None``
             gives contiguous groups (joints 3k, 3k+1, 3k+2 for muscle k by default).
         hinge_height: height of the hinge line above the face centre, in [-side/2, side/2].
-        joint_limit: symmetric joint limit (rad), default pi/2 (±90°), enforced by a penalty.
+        joint_limit: symmetric joint limit (rad), default pi/2 (±90°), enforced by a stiff
+            damped stop (``stop_law``).
         joint_damping: viscous joint damping (torque·s/rad).
-        limit_stiffness: penalty stiffness beyond the limit (torque/rad).
-        limit_damping: penalty damping while beyond the limit (torque·s/rad).
+        limit_stiffness: stop stiffness beyond the limit (torque/rad).  The default 1e5 holds
+            the strongest muscle torque within a fraction of a degree; its natural frequency
+            on the lightest link (one cube about its face hinge, inertia 5/12) is 490 rad/s,
+            stable for the semi-implicit step up to dt ≈ 4 ms.
+        limit_damping: stop damping while beyond the limit (torque·s/rad); 300 is a damping
+            ratio of about 0.7 on that link.
         contact_grid: contact points per cube edge: 2 samples the 8 corners, g > 2 samples
             every surface point of a g×g×g lattice (26 points for g = 3, 56 for g = 4).
         joints: a joint pattern of :data:`JOINT_PATTERNS` (then ``joint_axes`` must be
@@ -115,6 +123,12 @@ class WormSpec:
             (default: all pitch).
         n_yaw_muscles: with a pattern that has yaw joints, how many of the ``n_muscles``
             muscles drive them (the last ones); 0 otherwise.
+        self_collision: non-adjacent segments collide as solid boxes
+            (:mod:`snakejax.physics.collision`); ``False`` lets them pass through each other.
+        stop_law: the joint stop beyond the limits, torque ``τ = −k (q − q_hi) − c q̇`` above
+            the upper limit (alike below).  ``"one-sided"`` (default) never pulls the joint
+            back towards the stop (``τ = −max(0, k (q − q_hi) + c q̇)``); ``"symmetric"``
+            applies the spring-damper as written, which holds a joint leaving the stop.
     """
 
     n_segments: int = 10
@@ -126,11 +140,13 @@ class WormSpec:
     hinge_height: float = 0.0
     joint_limit: float = math.pi / 2
     joint_damping: float = 0.05
-    limit_stiffness: float = 2000.0
-    limit_damping: float = 20.0
+    limit_stiffness: float = 1.0e5
+    limit_damping: float = 300.0
     contact_grid: int = 2
     joints: str | None = None
     n_yaw_muscles: int = 0
+    self_collision: bool = True
+    stop_law: str = "one-sided"
 
     @classmethod
     def pitch_yaw(cls, pitch_muscles: int = 3, yaw_muscles: int = 2, **kw) -> "WormSpec":
@@ -235,6 +251,10 @@ class WormSpec:
             v = getattr(self, name)
             if not (math.isfinite(v) and v >= 0):
                 raise ValueError(f"WormSpec.{name} must be finite and >= 0, got {v!r}")
+        if not isinstance(self.self_collision, (bool, np.bool_)):
+            raise ValueError(f"WormSpec.self_collision must be True or False, got {self.self_collision!r}")
+        if self.stop_law not in STOP_LAWS:
+            raise ValueError(f"WormSpec.stop_law must be one of {STOP_LAWS}, got {self.stop_law!r}")
         if not isinstance(self.contact_grid, (int, np.integer)) or self.contact_grid < 2:
             raise ValueError(f"WormSpec.contact_grid must be an integer >= 2, got {self.contact_grid!r}")
 

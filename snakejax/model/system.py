@@ -95,6 +95,37 @@ class ContactParams(eqx.Module):
         self.friction_model = friction_model
 
 
+class SelfContact(eqx.Module):
+    """Penalty contact between non-adjacent segments (:mod:`snakejax.physics.collision`).
+
+    Per contact point of depth d > 0 with relative normal velocity v_n (B relative to A along
+    the normal from A to B): ``f_n = max(0, k d − c v_n)``; friction is Coulomb regularised by
+    velocity, ``f_t = −μ f_n v_t / sqrt(|v_t|² + ε²)``.  The defaults are the ground's normal
+    law (a face pressed on a face carries four points, as a face on the ground carries its four
+    corners) and its friction coefficient.
+    """
+
+    stiffness: Float[Array, ""]
+    damping: Float[Array, ""]
+    friction: Float[Array, ""]
+    velocity_eps: Float[Array, ""]
+
+    def __init__(self, stiffness=5.0e3, damping=35.4, friction=1.0, velocity_eps=0.01):
+        vals = dict(stiffness=stiffness, damping=damping, friction=friction, velocity_eps=velocity_eps)
+        for name, v in vals.items():
+            if isinstance(v, (int, float, np.ndarray, np.generic)):
+                a = np.asarray(v, dtype=float)
+                if not np.all(np.isfinite(a)) or np.any(a < 0):
+                    raise ValueError(f"SelfContact.{name} must be finite and >= 0, got {v!r}")
+                if name in ("stiffness", "velocity_eps") and np.any(a <= 0):
+                    raise ValueError(f"SelfContact.{name} must be > 0, got {v!r}")
+        f = jnp.result_type(float)
+        self.stiffness = jnp.asarray(stiffness, f)
+        self.damping = jnp.asarray(damping, f)
+        self.friction = jnp.asarray(friction, f)
+        self.velocity_eps = jnp.asarray(velocity_eps, f)
+
+
 class System(eqx.Module):
     """Everything the integrator needs besides the state.  Build with :func:`make_system`.
 
@@ -119,6 +150,7 @@ class System(eqx.Module):
     contact: ContactParams
     terrain: Terrain
     blowup_speed: Float[Array, ""]
+    self_contact: SelfContact | None = None  # None: segments pass through each other
 
     @property
     def dtype(self):
@@ -132,6 +164,7 @@ def make_system(
     gravity: float | tuple[float, float, float] = 9.81,
     blowup_speed: float = 200.0,
     dtype=None,
+    self_contact: SelfContact | None = None,
 ) -> System:
     """Build the traced model for ``spec``.
 
@@ -143,6 +176,8 @@ def make_system(
         blowup_speed: any generalized velocity beyond this (length/s or rad/s) marks the
             simulation as blown up.
         dtype: float dtype of every leaf (default: JAX's default float).
+        self_contact: the segment–segment contact law (default :class:`SelfContact` when
+            ``spec.self_collision``; ignored, and no self-contact, when it is off).
     """
     spec = WormSpec() if spec is None else spec
     contact = ContactParams() if contact is None else contact
@@ -177,6 +212,8 @@ def make_system(
         contact=jax_tree_cast(contact, f),
         terrain=jax_tree_cast(terrain, f),
         blowup_speed=cast(blowup_speed),
+        self_contact=(jax_tree_cast(SelfContact() if self_contact is None else self_contact, f)
+                      if spec.self_collision and nb > 2 else None),
     )
 
 

@@ -1,4 +1,4 @@
-"""Penalty ground contact and gravity: one body-frame wrench per segment.
+"""Penalty ground contact, self-contact and gravity: one body-frame wrench per segment.
 
 Per contact point (laws of :class:`snakejax.model.system.ContactParams`): penetration depth
 ``d = (h(x, y) − p_z) n_z`` and normal velocity ``v_n = v·n``; normal force
@@ -10,7 +10,8 @@ Per contact point (laws of :class:`snakejax.model.system.ContactParams`): penetr
   is reset to the point; or
 * ``"velocity"``: ``f_t = −μ f_n v_t / sqrt(|v_t|² + ε²)``.
 
-The wrench on body i about its COM, in its own frame, is ``[Rᵀ Σ d × F; Rᵀ (Σ F + m g)]``
+Self-contact between non-adjacent segments (:mod:`snakejax.physics.collision`) adds its
+forces and moments when the system has it.  The wrench on body i about its COM, in its own frame, is ``[Rᵀ Σ d × F; Rᵀ (Σ F + m g)]``
 with ``d`` the point's offset from the COM and ``F = f_n n + f_t`` (world).
 """
 
@@ -20,6 +21,7 @@ import jax
 import jax.numpy as jnp
 
 from . import algebra as al
+from .collision import self_contact_forces
 from .kinematics import Kinematics, contact_offsets, point_velocities
 from .params import Params
 
@@ -51,6 +53,10 @@ def contact_wrenches(prm: Params, kin: Kinematics, anchor):
     F, new_anchor, depth = al.barrier((F, new_anchor, depth))
     Fsum = [al.lead_reduce(jnp.add, x, (1,)) for x in F]
     Msum = [al.lead_reduce(jnp.add, x, (1,)) for x in al.cross(d, F)]
+    if prm.self_contact is not None:
+        Fs, Ms, _ = self_contact_forces(prm, kin)
+        Fsum = [Fsum[a] + Fs[a] for a in range(3)]
+        Msum = [Msum[a] + Ms[a] for a in range(3)]
     # Body frame: f = Rᵀ (Σ F + m g), n = Rᵀ Σ d × F.
     mcol, _ = prm.mass_col()
     Fg = [al.add(Fsum[a], al.mul(mcol, prm.gravity[a])) for a in range(3)]

@@ -18,12 +18,19 @@ from .params import Params
 
 
 def passive_torques(prm: Params, q, qd):
-    """Joint damping plus the penalty beyond the limits, (nj, *batch) torque units:
-    ``−c q̇`` everywhere; ``−k (q − q_hi) − c_lim q̇`` above the upper limit (and alike below)."""
+    """Joint damping plus the stop beyond the limits, (nj, *batch) torque units: ``−c q̇``
+    everywhere; above the upper limit ``−k (q − q_hi) − c_lim q̇`` (``"symmetric"``) or
+    ``−max(0, k (q − q_hi) + c_lim q̇)`` (``"one-sided"``: the stop pushes, never pulls), and
+    alike below the lower limit."""
     over = jnp.maximum(q - prm.joint_upper, 0.0)
     under = jnp.maximum(prm.joint_lower - q, 0.0)
-    beyond = (over > 0) | (under > 0)
-    limit = al.mul(al.neg(prm.limit_k), over - under) - jnp.where(beyond, al.mul(prm.limit_c, qd), 0.0)
+    if prm.stop_law == "one-sided":
+        push_hi = jnp.where(over > 0, jnp.maximum(al.add(al.mul(prm.limit_k, over), al.mul(prm.limit_c, qd)), 0.0), 0.0)
+        push_lo = jnp.where(under > 0, jnp.maximum(al.sub(al.mul(prm.limit_k, under), al.mul(prm.limit_c, qd)), 0.0), 0.0)
+        limit = push_lo - push_hi
+    else:
+        beyond = (over > 0) | (under > 0)
+        limit = al.mul(al.neg(prm.limit_k), over - under) - jnp.where(beyond, al.mul(prm.limit_c, qd), 0.0)
     return limit - prm.joint_damping * qd
 
 

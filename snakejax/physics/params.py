@@ -34,7 +34,8 @@ class Params:
     ``P`` counts; ``mass`` (nb), ``inertia`` (nb, 3, 3), ``axis`` / ``rp`` / ``rc`` (nj, 3)
     joint axes and hinge points; ``joint_damping`` / ``joint_lower`` / ``joint_upper``
     arrays (nj, 1, …) broadcasting against (nj, *batch); contact constants ``k, c, mu, kt,
-    ct, eps``; ``gravity`` (3); ``muscle_map`` (nj, nm); ``blowup_speed``.
+    ct, eps``; ``gravity`` (3); ``muscle_map`` (nj, nm); ``blowup_speed``; ``side`` (the
+    cube side), ``stop_law``; ``self_contact`` ``(k, c, mu, eps)`` or ``None`` (off).
     """
 
     def __init__(self, system: System, batch_ndim: int):
@@ -71,6 +72,11 @@ class Params:
             inv = 1.0 / math.sqrt(1.0 + s * s) if al.is_const(s) else 1.0 / jnp.sqrt(1.0 + s * s)
             self.slope, self.plane_normal = s, [al.neg(al.mul(s, inv)), 0.0, inv]
         self.blowup_speed = _leaf(system.blowup_speed)
+        self.side = float(spec.side)
+        self.stop_law = spec.stop_law
+        sc = system.self_contact
+        self.self_contact = None if sc is None else tuple(
+            _leaf(x) for x in (sc.stiffness, sc.damping, sc.friction, sc.velocity_eps))
         self.muscle_map = _leaf(system.muscle_map)
 
     def col(self, x, lead: int = 0):
