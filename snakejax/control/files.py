@@ -73,10 +73,19 @@ def spec_to_dict(spec: WormSpec) -> dict:
     return {k: ([list(r) for r in v] if isinstance(v, tuple) else v) for k, v in d.items()}
 
 
+BODY_FIELDS_ABSENT = {"self_collision": False, "stop_law": "symmetric"}
+"""The body a spec without these fields describes: files written before the worm was solid
+were made, and are scored, with segments that pass through each other and the symmetric stop."""
+
+
 def spec_from_dict(d) -> WormSpec:
-    """Inverse of :func:`spec_to_dict`; unknown keys or invalid values raise ``ValueError``."""
+    """Inverse of :func:`spec_to_dict`; unknown keys or invalid values raise ``ValueError``.
+
+    A spec that lacks a field of :data:`BODY_FIELDS_ABSENT` gets that field's value there (the
+    physics it was made with), not today's default."""
     if not isinstance(d, dict):
         raise ValueError(f"'spec' must be an object, got {type(d).__name__}")
+    d = {**BODY_FIELDS_ABSENT, **d}
     known = {f.name for f in dataclasses.fields(WormSpec)}
     unknown = sorted(set(d) - known)
     if unknown:
@@ -93,6 +102,22 @@ def spec_from_dict(d) -> WormSpec:
         return WormSpec(**kw)
     except TypeError as e:
         raise ValueError(f"invalid 'spec': {e}") from None
+
+
+def physics_notice(spec: WormSpec, name: str = "this controller") -> str | None:
+    """One line saying how ``spec``'s body differs from the default solid worm, or ``None``."""
+    default = WormSpec()
+    diffs = []
+    if not spec.self_collision:
+        diffs.append("no self-collision")
+    if spec.stop_law != default.stop_law:
+        diffs.append(f"the {spec.stop_law} joint stop")
+    if spec.limit_stiffness != default.limit_stiffness or spec.limit_damping != default.limit_damping:
+        diffs.append(f"stop stiffness {spec.limit_stiffness:g}, damping {spec.limit_damping:g}")
+    if not diffs:
+        return None
+    return (f"note: {name} was made for a worm with {', '.join(diffs)} (the default worm is solid: self-collision, "
+            f"one-sided stops of stiffness {default.limit_stiffness:g}); it is scored on its own body")
 
 
 def controller_to_dict(
