@@ -5,7 +5,7 @@ For every controller (``LABEL=PATH`` or a preset; default: ``lee2009`` and every
 copies (parameters + ``--nudge-scale`` × range × N(0, 1), seed ``--seed``) is recorded every
 ``--frame-dt`` seconds and audited by :func:`snakejax.task.solidity.audit` (numpy separating
 axes, independent of the engine's collision code).  Each controller is scored on the body it
-records (its spec), and, with ``--solid``, also on today's default solid worm.
+records (its spec), and, with ``--solid``, also on the solid worm (:meth:`snakejax.WormSpec.solid`).
 
 Writes ``solidity.csv`` (one row per controller, body and copy) and ``summary.json`` (per
 controller and body: the worst copy) to ``--out``; prints a table.
@@ -26,6 +26,9 @@ import numpy as np
 sys.path.insert(0, str(pathlib.Path(__file__).resolve().parent))
 import common  # noqa: E402
 
+SOLID_FIELDS = ("self_collision", "stop_law", "limit_stiffness", "limit_damping")
+"""The fields of :meth:`snakejax.WormSpec.solid` that ``--solid`` puts on a controller's own spec."""
+
 
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
@@ -34,13 +37,14 @@ def main(argv=None):
     ap.add_argument("--nudge-scale", type=float, default=1e-4, help="nudge size, fraction of each range (1e-4)")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--frame-dt", type=float, default=0.01, help="seconds between audited frames (0.01)")
-    ap.add_argument("--solid", action="store_true", help="also score each file on the default solid worm")
+    ap.add_argument("--solid", action="store_true", help="also score each file on the solid worm (WormSpec.solid())")
     ap.add_argument("--quick", action="store_true", help="the short objective, 2 copies, lee2009 only")
     ap.add_argument("--out", default="results/solidity")
     args = ap.parse_args(argv)
     common.setup_jax()
     import snakejax as sj
     from snakejax.task import solidity
+    from snakejax.task.evaluate import evaluate_trajectory
 
     out = pathlib.Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
@@ -62,15 +66,14 @@ def main(argv=None):
                                            lo, hi) for _ in range(args.copies)]
         bodies = [("own", saved.spec)]
         if args.solid:
-            solid = dataclasses.replace(saved.spec, self_collision=True, stop_law="one-sided",
-                                        limit_stiffness=sj.WormSpec().limit_stiffness,
-                                        limit_damping=sj.WormSpec().limit_damping)
+            body = sj.WormSpec.solid()
+            solid = dataclasses.replace(saved.spec, **{k: getattr(body, k) for k in SOLID_FIELDS})
             if solid != saved.spec:
                 bodies.append(("solid", solid))
         for body, spec in bodies:
             worst = None
             for c, theta in enumerate(copies):
-                system, outcome, frames = sj.evaluate_trajectory(theta, spec=spec, layout=saved.layout, config=config,
+                system, outcome, frames = evaluate_trajectory(theta, spec=spec, layout=saved.layout, config=config,
                                                                  frame_dt=args.frame_dt)
                 a = solidity.audit(system, frames)
                 row = {"controller": label, "body": body, "copy": c, "score": float(outcome.score), **a}

@@ -55,6 +55,7 @@ _EXPORTS: dict[str, tuple[str, str | None]] = {
     "broadcast_state": ("model.state", "broadcast_state"),
     "check_state": ("model.state", "check_state"),
     "ContactParams": ("model.system", "ContactParams"),
+    "SelfContact": ("model.system", "SelfContact"),
     "System": ("model.system", "System"),
     "make_system": ("model.system", "make_system"),
     "Bumps": ("model.terrain", "Bumps"),
@@ -105,7 +106,7 @@ if TYPE_CHECKING:  # the names, for type checkers and editors
     from .control.gait import GaitConfig, MarchPause
     from .model.spec import WormSpec
     from .model.state import State, broadcast_state, check_state
-    from .model.system import ContactParams, System, make_system
+    from .model.system import ContactParams, SelfContact, System, make_system
     from .model.terrain import Bumps, HeightField, Plane, Terrain, make_terrain
     from .physics import algebra
     from .physics.kinematics import Kinematics, forward_kinematics, initial_state
@@ -161,6 +162,7 @@ __all__ = [
     "Problem",
     "Result",
     "SavedController",
+    "SelfContact",
     "State",
     "System",
     "TentController",

@@ -145,8 +145,8 @@ def frames(traj):
 
 
 def test_folded_worm_keeps_its_cubes_apart():
-    spec = sj.WormSpec(n_segments=6, n_muscles=2)
-    solid, ghost = (sj.make_system(sj.WormSpec(n_segments=6, n_muscles=2, self_collision=s)) for s in (True, False))
+    spec = sj.WormSpec.solid(n_segments=6, n_muscles=2)
+    solid, ghost = (sj.make_system(sj.WormSpec.solid(n_segments=6, n_muscles=2, self_collision=s)) for s in (True, False))
     a_solid = solidity.audit(solid, frames(curl(solid)))
     a_ghost = solidity.audit(ghost, frames(curl(ghost)))
     assert a_ghost["max_overlap"] > 0.3  # without self-collision the roll passes through itself
@@ -155,10 +155,26 @@ def test_folded_worm_keeps_its_cubes_apart():
     assert spec.self_collision
 
 
+def test_solid_body_and_files():
+    spec = sj.WormSpec.solid()
+    assert spec.self_collision and spec.stop_law == "one-sided" and spec.limit_stiffness == 1e5
+    assert sj.make_system(spec).self_contact is not None
+    with pytest.raises(ValueError, match="stop_law"):
+        sj.WormSpec(stop_law="soft")
+    with pytest.raises(ValueError, match="self_collision"):
+        sj.WormSpec(self_collision="yes")
+    from snakejax.control.files import spec_from_dict, spec_to_dict
+
+    assert spec_from_dict(spec_to_dict(spec)) == spec
+    # A spec written before the body fields existed is the body it was made with.
+    old = {k: v for k, v in spec_to_dict(sj.WormSpec()).items() if k not in ("self_collision", "stop_law")}
+    assert not spec_from_dict(old).self_collision and spec_from_dict(old).stop_law == "symmetric"
+
+
 def test_torque_into_stop_holds():
     # The strongest torque the muscles reach (A/2 = 40 per muscle, plus a saturated steering
     # term of A = 80) on every joint of a 4-segment worm lifted off the ground.
-    system = sj.make_system(sj.WormSpec(n_segments=4, n_muscles=3, self_collision=False), gravity=0.0)
+    system = sj.make_system(sj.WormSpec.solid(n_segments=4, n_muscles=3, self_collision=False), gravity=0.0)
     traj = sj.simulate(system, sj.initial_state(system, clearance=5.0), lambda t: jnp.full((3,), 120.0), 5e-4, 2000,
                        stride=10)
     q = np.degrees(np.asarray(traj.states.q))
@@ -171,7 +187,8 @@ def test_gradient_through_self_contact_matches_finite_differences():
     # Two joints of a 3-segment worm floating in zero gravity, folded by a torque u so that
     # segments 0 and 2 press on each other; d(final joint angle)/du by reverse mode and by
     # central differences.
-    system = sj.make_system(sj.WormSpec(n_segments=3, n_muscles=1, joint_limit=np.pi), gravity=0.0, dtype="float64")
+    system = sj.make_system(sj.WormSpec.solid(n_segments=3, n_muscles=1, joint_limit=np.pi), gravity=0.0,
+                            dtype="float64")
     state0 = sj.initial_state(system, clearance=5.0, q=[1.9, 1.9])
 
     def final(u):
@@ -186,7 +203,7 @@ def test_gradient_through_self_contact_matches_finite_differences():
     assert abs(float(g)) > 1e-6
     assert float(g) == pytest.approx(fd, rel=1e-3)
     # The contact is engaged: without self-collision the same fold passes through.
-    free = sj.make_system(sj.WormSpec(n_segments=3, n_muscles=1, joint_limit=np.pi, self_collision=False),
+    free = sj.make_system(sj.WormSpec.solid(n_segments=3, n_muscles=1, joint_limit=np.pi, self_collision=False),
                           gravity=0.0, dtype="float64")
     traj = sj.simulate(free, sj.initial_state(free, clearance=5.0, q=[1.9, 1.9]), lambda t: jnp.full((2,), u0), 1e-3,
                        200)

@@ -27,7 +27,6 @@ from __future__ import annotations
 import argparse
 import json
 import math
-import sys
 
 import numpy as np
 
@@ -62,7 +61,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from ..control.files import physics_notice, resolve_controller
+    from ..control.files import resolve_controller
     from ..model.system import ContactParams
     from ..task.distributed import current
     from ..task.distributed import shared_evaluate as evaluate  # each process scores its share
@@ -89,9 +88,6 @@ def run(args: argparse.Namespace) -> int:
     K = args.terrains
     ground = dict(terrain=terrain, terrains=K, friction=friction, dt=args.dt, config=config,
                   contact=ContactParams(stiffness=stiffness, friction=friction))
-    notice = physics_notice(saved.spec, saved.name or args.controller)
-    if notice:
-        print(notice, file=sys.stderr)
     outcome = evaluate(saved.params, spec=saved.spec, layout=saved.layout, **ground)
     recs = as_records(outcome) if K > 1 else as_records(outcome)[:1]
     rec = _mean_record(recs)

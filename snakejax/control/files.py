@@ -104,22 +104,6 @@ def spec_from_dict(d) -> WormSpec:
         raise ValueError(f"invalid 'spec': {e}") from None
 
 
-def physics_notice(spec: WormSpec, name: str = "this controller") -> str | None:
-    """One line saying how ``spec``'s body differs from the default solid worm, or ``None``."""
-    default = WormSpec()
-    diffs = []
-    if not spec.self_collision:
-        diffs.append("no self-collision")
-    if spec.stop_law != default.stop_law:
-        diffs.append(f"the {spec.stop_law} joint stop")
-    if spec.limit_stiffness != default.limit_stiffness or spec.limit_damping != default.limit_damping:
-        diffs.append(f"stop stiffness {spec.limit_stiffness:g}, damping {spec.limit_damping:g}")
-    if not diffs:
-        return None
-    return (f"note: {name} was made for a worm with {', '.join(diffs)} (the default worm is solid: self-collision, "
-            f"one-sided stops of stiffness {default.limit_stiffness:g}); it is scored on its own body")
-
-
 def controller_to_dict(
     params, layout: ControllerLayout | None = None, spec: WormSpec | None = None, name: str = ""
 ) -> dict:

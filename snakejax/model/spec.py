@@ -110,12 +110,8 @@ class WormSpec:
         joint_limit: symmetric joint limit (rad), default pi/2 (±90°), enforced by a stiff
             damped stop (``stop_law``).
         joint_damping: viscous joint damping (torque·s/rad).
-        limit_stiffness: stop stiffness beyond the limit (torque/rad).  The default 1e5 holds
-            the strongest muscle torque within a fraction of a degree; its natural frequency
-            on the lightest link (one cube about its face hinge, inertia 5/12) is 490 rad/s,
-            stable for the semi-implicit step up to dt ≈ 4 ms.
-        limit_damping: stop damping while beyond the limit (torque·s/rad); 300 is a damping
-            ratio of about 0.7 on that link.
+        limit_stiffness: stop stiffness beyond the limit (torque/rad).
+        limit_damping: stop damping while beyond the limit (torque·s/rad).
         contact_grid: contact points per cube edge: 2 samples the 8 corners, g > 2 samples
             every surface point of a g×g×g lattice (26 points for g = 3, 56 for g = 4).
         joints: a joint pattern of :data:`JOINT_PATTERNS` (then ``joint_axes`` must be
@@ -124,11 +120,14 @@ class WormSpec:
         n_yaw_muscles: with a pattern that has yaw joints, how many of the ``n_muscles``
             muscles drive them (the last ones); 0 otherwise.
         self_collision: non-adjacent segments collide as solid boxes
-            (:mod:`snakejax.physics.collision`); ``False`` lets them pass through each other.
+            (:mod:`snakejax.physics.collision`); ``False`` (default) lets them pass through
+            each other.
         stop_law: the joint stop beyond the limits, torque ``τ = −k (q − q_hi) − c q̇`` above
-            the upper limit (alike below).  ``"one-sided"`` (default) never pulls the joint
-            back towards the stop (``τ = −max(0, k (q − q_hi) + c q̇)``); ``"symmetric"``
-            applies the spring-damper as written, which holds a joint leaving the stop.
+            the upper limit (alike below).  ``"symmetric"`` (default) applies the
+            spring-damper as written, which also pulls a joint leaving the stop;
+            ``"one-sided"`` never pulls (``τ = −max(0, k (q − q_hi) + c q̇)``).
+
+    :meth:`solid` is the solid worm: self-collision and stops that hold.
     """
 
     n_segments: int = 10
@@ -140,18 +139,28 @@ class WormSpec:
     hinge_height: float = 0.0
     joint_limit: float = math.pi / 2
     joint_damping: float = 0.05
-    limit_stiffness: float = 1.0e5
-    limit_damping: float = 300.0
+    limit_stiffness: float = 2000.0
+    limit_damping: float = 20.0
     contact_grid: int = 2
     joints: str | None = None
     n_yaw_muscles: int = 0
-    self_collision: bool = True
-    stop_law: str = "one-sided"
+    self_collision: bool = False
+    stop_law: str = "symmetric"
 
     @classmethod
     def pitch_yaw(cls, pitch_muscles: int = 3, yaw_muscles: int = 2, **kw) -> "WormSpec":
         """A worm with alternating pitch and yaw hinges, ``pitch_muscles`` + ``yaw_muscles``."""
         return cls(joints="pitch-yaw", n_muscles=pitch_muscles + yaw_muscles, n_yaw_muscles=yaw_muscles, **kw)
+
+    @classmethod
+    def solid(cls, **kw) -> "WormSpec":
+        """The solid worm: non-adjacent segments collide and the stops hold (one-sided, stiffness
+        1e5, damping 300: the strongest muscle torque stays within a fraction of a degree of the
+        stop; on the lightest link, one cube about its face hinge with inertia 5/12, the stop's
+        natural frequency is 490 rad/s, stable for the semi-implicit step up to dt ≈ 4 ms, at a
+        damping ratio of about 0.7).  Other fields as given."""
+        body = dict(self_collision=True, stop_law="one-sided", limit_stiffness=1.0e5, limit_damping=300.0)
+        return cls(**{**body, **kw})
 
     @classmethod
     def yaw_at(cls, yaw_joints, pitch_muscles: int = 3, yaw_muscles: int | None = None, **kw) -> "WormSpec":
