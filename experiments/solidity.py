@@ -8,7 +8,8 @@ axes, independent of the engine's collision code).  Each controller is scored on
 records (its spec), and, with ``--solid``, also on the solid worm (:meth:`snakejax.WormSpec.solid`).
 
 Writes ``solidity.csv`` (one row per controller, body and copy) and ``summary.json`` (per
-controller and body: the worst copy) to ``--out``; prints a table.
+controller and body: the largest overlap, stop excess and overlapping fraction of frames over the
+copies, whether every copy was solid, the score's mean and std) to ``--out``; prints a table.
 
     python experiments/solidity.py [--controllers LABEL=PATH ...] [--copies 8] [--solid] [--quick]
 """
@@ -25,9 +26,6 @@ import numpy as np
 
 sys.path.insert(0, str(pathlib.Path(__file__).resolve().parent))
 import common  # noqa: E402
-
-SOLID_FIELDS = ("self_collision", "stop_law", "limit_stiffness", "limit_damping")
-"""The fields of :meth:`snakejax.WormSpec.solid` that ``--solid`` puts on a controller's own spec."""
 
 
 def main(argv=None):
@@ -60,36 +58,33 @@ def main(argv=None):
     for item in names:
         label, _, path = item.partition("=")
         saved = sj.resolve_controller(path or label)
-        lo, hi = saved.layout.bounds()
-        rng = np.random.default_rng(args.seed)
-        copies = [saved.params] + [np.clip(saved.params + args.nudge_scale * (hi - lo) * rng.standard_normal(lo.size),
-                                           lo, hi) for _ in range(args.copies)]
+        copies = common.nudged(saved.params, saved.layout, args.nudge_scale, args.copies + 1, args.seed)
         bodies = [("own", saved.spec)]
         if args.solid:
-            body = sj.WormSpec.solid()
-            solid = dataclasses.replace(saved.spec, **{k: getattr(body, k) for k in SOLID_FIELDS})
+            # The fields in which WormSpec.solid() differs from the default body, put on this spec.
+            solid_body, plain = sj.WormSpec.solid(), sj.WormSpec()
+            body = {f.name: getattr(solid_body, f.name) for f in dataclasses.fields(plain)
+                    if getattr(solid_body, f.name) != getattr(plain, f.name)}
+            solid = dataclasses.replace(saved.spec, **body)
             if solid != saved.spec:
                 bodies.append(("solid", solid))
         for body, spec in bodies:
-            worst = None
+            mine = []
             for c, theta in enumerate(copies):
                 system, outcome, frames = evaluate_trajectory(theta, spec=spec, layout=saved.layout, config=config,
                                                                  frame_dt=args.frame_dt)
                 a = solidity.audit(system, frames)
                 row = {"controller": label, "body": body, "copy": c, "score": float(outcome.score), **a}
-                rows.append(row)
-                if worst is None or (a["max_overlap"], a["max_stop_excess_deg"]) > (worst["max_overlap"],
-                                                                                     worst["max_stop_excess_deg"]):
-                    worst = row
+                mine.append(row)
                 print(f"{label:24s} {body:5s} copy {c}: score {row['score']:+.3f}  overlap {a['max_overlap']:.3f} "
                       f"({a['overlap_frames']:.0%} of frames)  stop excess {a['max_stop_excess_deg']:.1f} deg  "
                       f"{'solid' if a['solid'] else 'NOT solid'}", flush=True)
-            scores = [r["score"] for r in rows if r["controller"] == label and r["body"] == body]
+            rows += mine
+            scores = [r["score"] for r in mine]
             summary.setdefault(label, {})[body] = {
-                "solid": all(r["solid"] for r in rows if r["controller"] == label and r["body"] == body),
-                "max_overlap": worst["max_overlap"], "max_stop_excess_deg": worst["max_stop_excess_deg"],
-                "overlap_frames": max(r["overlap_frames"] for r in rows if r["controller"] == label and r["body"] == body),
-                "score_mean": float(np.mean(scores)), "score_std": float(np.std(scores)), "copies": len(scores),
+                "solid": all(r["solid"] for r in mine), "copies": len(mine),
+                **{k: max(r[k] for r in mine) for k in ("max_overlap", "max_stop_excess_deg", "overlap_frames")},
+                "score_mean": float(np.mean(scores)), "score_std": float(np.std(scores)),
             }
     common.write_csv(rows, out / "solidity.csv", list(rows[0]))
     (out / "summary.json").write_text(json.dumps({"copies": args.copies, "nudge_scale": args.nudge_scale,

@@ -31,7 +31,7 @@ def box(R, p):
 
 def contact_of(RA, pA, RB, pB):
     F, MA, MB, depth = co.pair_contact(0.5, LAW, box(RA, pA), box(RB, pB))
-    _, n, is_edge, on_b, _, _ = co.separation(0.5, box(RA, pA)[:2], box(RB, pB)[:2])
+    _, n, is_edge, _, _, _, _, _ = co.separation(0.5, box(RA, pA)[:2], box(RB, pB)[:2])
     return np.array(F), np.array(MA), np.array(MB), float(depth), np.array(n), bool(is_edge)
 
 
@@ -89,10 +89,9 @@ def test_separated_and_adjacent_pairs_carry_nothing():
 def engine_depths(system, state):
     nb = system.spec.n_segments
     kin = sj.forward_kinematics(system, state)
-    offs = co.pair_offsets(nb)
 
     def split(x):
-        return jnp.concatenate([x[: nb - k] for k in offs]), jnp.concatenate([x[k:] for k in offs])
+        return co.split_pairs(x, nb)
 
     RA, RB = [[None] * 3 for _ in range(3)], [[None] * 3 for _ in range(3)]
     for a in range(3):
@@ -208,3 +207,29 @@ def test_gradient_through_self_contact_matches_finite_differences():
     traj = sj.simulate(free, sj.initial_state(free, clearance=5.0, q=[1.9, 1.9]), lambda t: jnp.full((2,), u0), 1e-3,
                        100)
     assert float(traj.final.q[0]) > float(value) + 0.05
+
+
+def test_kernel_matches_jax_engine_on_the_solid_worm():
+    """The fused kernel's self-contact (pairs under bounding-sphere branches) against the JAX
+    engine's (every pair computed), float64, on a 5-segment solid worm with one strong muscle on
+    every joint, so random controllers curl it onto itself: outcomes within 1e-9, and
+    self-collision changes them."""
+    from snakejax.control.controller import ControllerLayout
+    from snakejax.kernel import build
+    from snakejax.task import evaluate as ev
+
+    if not build.enabled() or build.compiler() is None:
+        pytest.skip("no fused kernel here (SNAKEJAX_KERNEL=0 or no C++ compiler)")
+    spec = sj.WormSpec.solid(n_segments=5, n_muscles=1)
+    layout = ControllerLayout(n_muscles=1, amplitude=240.0)
+    th = np.asarray(layout.sample(jax.random.PRNGKey(4), (16,)), np.float64)
+    kw = dict(layout=layout, dtype="float64", dt=1e-3, n_steps=400,
+              config=sj.ObjectiveConfig(gait=sj.GaitConfig(march_time=0.5, max_pause=0.3), n_cycles=1))
+    ref = ev.evaluate(th, spec=spec, engine="jax", **kw)
+    ker = ev.evaluate(th, spec=spec, engine="kernel", **kw)
+    assert not np.asarray(ref.blew_up).any()
+    for name in ("distance", "lateral_drift", "max_roll", "pause_bend"):
+        np.testing.assert_allclose(np.asarray(getattr(ker, name)), np.asarray(getattr(ref, name)), rtol=0, atol=1e-9)
+    ghost = ev.evaluate(th, spec=sj.WormSpec.solid(n_segments=5, n_muscles=1, self_collision=False), engine="kernel",
+                        **kw)
+    assert np.max(np.abs(np.asarray(ghost.distance) - np.asarray(ref.distance))) > 1e-3

@@ -156,9 +156,10 @@ class WormSpec:
     def solid(cls, **kw) -> "WormSpec":
         """The solid worm: non-adjacent segments collide and the stops hold (one-sided, stiffness
         1e5, damping 300: the strongest muscle torque stays within a fraction of a degree of the
-        stop; on the lightest link, one cube about its face hinge with inertia 5/12, the stop's
-        natural frequency is 490 rad/s, stable for the semi-implicit step up to dt ≈ 4 ms, at a
-        damping ratio of about 0.7).  Other fields as given."""
+        stop; on one cube about its face hinge, inertia 5/12, that is a natural frequency of
+        490 rad/s at a damping ratio of about 0.7).  The stop is explicit in the semi-implicit
+        step: stable at dt ≤ 1 ms (the default is 0.5 ms); at 2 ms a strongly driven worm blows
+        up, which the blow-up check reports.  Other fields as given."""
         body = dict(self_collision=True, stop_law="one-sided", limit_stiffness=1.0e5, limit_damping=300.0)
         return cls(**{**body, **kw})
 

@@ -19,6 +19,17 @@ from .terrain import Plane, Terrain
 FRICTION_MODELS = ("anchor", "velocity")
 
 
+def _check_constants(owner: str, vals: dict) -> None:
+    """Concrete contact constants must be finite and ≥ 0; ``stiffness`` and ``velocity_eps`` > 0."""
+    for name, v in vals.items():
+        if isinstance(v, (int, float, np.ndarray, np.generic)):
+            a = np.asarray(v, dtype=float)
+            if not np.all(np.isfinite(a)) or np.any(a < 0):
+                raise ValueError(f"{owner}.{name} must be finite and >= 0, got {v!r}")
+            if name in ("stiffness", "velocity_eps") and np.any(a <= 0):
+                raise ValueError(f"{owner}.{name} must be > 0, got {v!r}")
+
+
 class ContactParams(eqx.Module):
     """Penalty ground contact, per contact point.
 
@@ -78,13 +89,7 @@ class ContactParams(eqx.Module):
             tangential_damping=tangential_damping,
             velocity_eps=velocity_eps,
         )
-        for name, v in vals.items():
-            if isinstance(v, (int, float, np.ndarray, np.generic)):
-                a = np.asarray(v, dtype=float)
-                if not np.all(np.isfinite(a)) or np.any(a < 0):
-                    raise ValueError(f"ContactParams.{name} must be finite and >= 0, got {v!r}")
-                if name in ("stiffness", "velocity_eps") and np.any(a <= 0):
-                    raise ValueError(f"ContactParams.{name} must be > 0, got {v!r}")
+        _check_constants("ContactParams", vals)
         f = jnp.result_type(float)
         self.stiffness = jnp.asarray(stiffness, f)
         self.damping = jnp.asarray(damping, f)
@@ -114,13 +119,7 @@ class SelfContact(eqx.Module):
 
     def __init__(self, stiffness=2.0e4, damping=70.7, friction=1.0, velocity_eps=0.01):
         vals = dict(stiffness=stiffness, damping=damping, friction=friction, velocity_eps=velocity_eps)
-        for name, v in vals.items():
-            if isinstance(v, (int, float, np.ndarray, np.generic)):
-                a = np.asarray(v, dtype=float)
-                if not np.all(np.isfinite(a)) or np.any(a < 0):
-                    raise ValueError(f"SelfContact.{name} must be finite and >= 0, got {v!r}")
-                if name in ("stiffness", "velocity_eps") and np.any(a <= 0):
-                    raise ValueError(f"SelfContact.{name} must be > 0, got {v!r}")
+        _check_constants("SelfContact", vals)
         f = jnp.result_type(float)
         self.stiffness = jnp.asarray(stiffness, f)
         self.damping = jnp.asarray(damping, f)

@@ -57,6 +57,13 @@ def pairs(nb: int) -> list[tuple[int, int]]:
     return [(i, i + k) for k in pair_offsets(nb) for i in range(nb - k)]
 
 
+def split_pairs(x, nb: int):
+    """Per-body values ``x`` (nb, *batch) as the pairs' A and B values, two (n_pairs, *batch)
+    arrays in :func:`pairs` order (static slices, no gather)."""
+    offs = pair_offsets(nb)
+    return jnp.concatenate([x[: nb - k] for k in offs]), jnp.concatenate([x[k:] for k in offs])
+
+
 def _sgn(x):
     return jnp.where(x >= 0, 1.0, -1.0).astype(jnp.result_type(x))
 
@@ -85,11 +92,6 @@ def _axes(R):
                       for i in range(3)])
 
 
-def _cross(a, b):
-    """Cross product of two component lists."""
-    return [a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]]
-
-
 def pair_contact(h: float, sc, A, B):
     """Contact of one (batch of) box pair(s).
 
@@ -108,10 +110,11 @@ def pair_contact(h: float, sc, A, B):
 
 
 def separation(h: float, A, B):
-    """The separating-axis test of :func:`pair_contact`: ``(depth, n, is_edge, on_b, eA, eB)``,
-    the penetration depth δ (S, ≥ 0; 0 when separated), the unit normal from A to B (3), whether
-    an edge–edge axis won, whether one of B's faces won, and the winning edges' directions (3
-    each, meaningful when ``is_edge``)."""
+    """The separating-axis test of :func:`pair_contact`: ``(depth, n, is_edge, on_b, eA, eB, XA,
+    XB)``, the penetration depth δ (S, ≥ 0; 0 when separated), the unit normal from A to B (3),
+    whether an edge–edge axis won, whether one of B's faces won, the winning edges' directions
+    (3 each, meaningful when ``is_edge``), and each box's axes as one (axis, component, *S)
+    array."""
     RA, pA = A[0], A[1]
     RB, pB = B[0], B[1]
     XA, XB = _axes(RA), _axes(RB)  # (axis, component, *S)
@@ -133,7 +136,7 @@ def separation(h: float, A, B):
     valid = n2 > PARALLEL
     inv = jax.lax.rsqrt(jnp.maximum(n2, PARALLEL))
     ov_e = jnp.where(valid, (r - jnp.abs(tl)) * inv, BIG)
-    L = _cross([XA[:, None, a] for a in range(3)], [XB[None, :, a] for a in range(3)])  # (i, j, *S) each
+    L = al.cross([XA[:, None, a] for a in range(3)], [XB[None, :, a] for a in range(3)])  # (i, j, *S) each
     se = _sgn(tl) * inv
     S = XA.shape[2:]
     n_e = jnp.stack([se * L[a] for a in range(3)], axis=2).reshape((9, 3) + S)
@@ -150,17 +153,16 @@ def separation(h: float, A, B):
     pick_e = pick[6:].reshape((3, 3) + S)
     eA = [_sum0(_sum0(jnp.where(pick_e, XA[:, None, a], 0.0))) for a in range(3)]
     eB = [_sum0(_sum0(jnp.where(pick_e, XB[None, :, a], 0.0))) for a in range(3)]
-    return jnp.maximum(best, 0.0), n, is_edge, on_b, eA, eB
+    return jnp.maximum(best, 0.0), n, is_edge, on_b, eA, eB, XA, XB
 
 
 def contact(h: float, sc, A, B, sat):
     """Contact points and forces of :func:`pair_contact` given its :func:`separation`:
     ``(F, M_A, M_B)``."""
-    RA, pA, wA, vA = A
-    RB, pB, wB, vB = B
+    _, pA, wA, vA = A
+    _, pB, wB, vB = B
     kk, cc, mu, eps = sc
-    depth, n, is_edge, on_b, eA, eB = sat
-    XA, XB = _axes(RA), _axes(RB)
+    depth, n, is_edge, on_b, eA, eB, XA, XB = sat
     f = XA.dtype
     S = XA.shape[2:]
     touching = depth > 0
@@ -236,8 +238,7 @@ def self_contact_forces(prm, kin):
         return _branched(prm, h, sc, Rst, pst, w_w, v_w)
 
     def split(x):
-        x = jnp.broadcast_to(jnp.asarray(x, like.dtype), like.shape)
-        return (jnp.concatenate([x[: nb - k] for k in offs]), jnp.concatenate([x[k:] for k in offs]))
+        return split_pairs(jnp.broadcast_to(jnp.asarray(x, like.dtype), like.shape), nb)
 
     RA, RB = [[None] * 3 for _ in range(3)], [[None] * 3 for _ in range(3)]
     for a in range(3):
@@ -254,8 +255,10 @@ def self_contact_forces(prm, kin):
         pad_batch = [(0, 0)] * (jnp.ndim(like) - 1)
         for k in offs:
             n = nb - k
-            term = jnp.pad(xa[start:start + n], [(0, k)] + pad_batch) + jnp.pad(xb[start:start + n], [(k, 0)] + pad_batch)
-            out = term if out is None else out + term
+            # Body b takes pair (b − k, b) before pair (b, b + k): the kernel's order (_branched).
+            on_b = jnp.pad(xb[start:start + n], [(k, 0)] + pad_batch)
+            out = on_b if out is None else out + on_b
+            out = out + jnp.pad(xa[start:start + n], [(0, k)] + pad_batch)
             start += n
         return out
 
@@ -307,4 +310,4 @@ def _branched(prm, h, sc, Rst, pst, w_w, v_w):
     return Fb, Mb, depth
 
 
-__all__ = ["pair_contact", "pair_offsets", "pairs", "self_contact_forces"]
+__all__ = ["contact", "pair_contact", "pair_offsets", "pairs", "self_contact_forces", "separation", "split_pairs"]

@@ -6,8 +6,8 @@ Two measures per frame, in numpy:
   separating axes: the 8 vertices of each cube are projected on each of the 15 candidate axes
   (3 + 3 face normals, 9 edge cross products; parallel edges skipped) and the overlap of the
   two projected intervals is taken; the depth is the smallest overlap, 0 if any is negative.
-  It shares no code with :mod:`snakejax.physics.collision` (which uses closed-form support
-  radii).  Reported in side lengths.
+  It shares no geometry with :mod:`snakejax.physics.collision` (which uses closed-form support
+  radii), only the order of the pairs.  Reported in side lengths.
 * **Stop excess**: how far each joint is past its limit (degrees).
 
 :func:`audit` summarises a rollout's frames: the fraction of frames with an overlap deeper
@@ -68,8 +68,9 @@ def segment_poses(system, states):
 def pair_overlaps(R: np.ndarray, p: np.ndarray, side: float) -> np.ndarray:
     """Overlap depth (side lengths) of every non-adjacent pair: (T, n_pairs) from poses
     (T, nb, 3, 3) and (T, nb, 3); pairs ordered as :func:`snakejax.physics.collision.pairs`."""
-    nb = p.shape[1]
-    pairs = [(i, i + k) for k in range(2, nb) for i in range(nb - k)]
+    from ..physics.collision import pairs as engine_pairs
+
+    pairs = engine_pairs(p.shape[1])
     if not pairs:
         return np.zeros(p.shape[:1] + (0,))
     i, j = (np.array(x) for x in zip(*pairs, strict=True))
