@@ -53,7 +53,7 @@ import numpy as np
 from .control.controller import DEFAULT_N_NODES, ControllerLayout
 from .control.files import controller_to_dict
 from .control.gait import GaitConfig
-from .model.spec import WormSpec, yaw_joints_of
+from .model.spec import BODIES, WormSpec, yaw_joints_of
 from .model.system import ContactParams
 from .model.terrain import BUMP_DENSITY, BUMP_HEIGHT, BUMP_WIDTH, make_terrain
 from .search import anneal
@@ -187,6 +187,7 @@ class TrainConfig:
     heading_penalty: float = 0.0
     model_variants: bool = False
     init: tuple[float, ...] = ()
+    body: str = "permeable"
 
     def __post_init__(self):
         # numpy / JAX scalars become the Python numbers config.json holds
@@ -236,6 +237,10 @@ class TrainConfig:
             self.terrain_for(slope)  # range checks of the terrain options
         if self.terrains > 1 and self.terrain != "bumps":
             raise ValueError(f"terrains={self.terrains} needs terrain 'bumps' (a plane has one field)")
+        if self.body not in BODIES:
+            raise ValueError(f"body must be one of {list(BODIES)}, got {self.body!r}")
+        if self.body == "solid" and self.dt > 1e-3:
+            raise ValueError(f"dt {self.dt:g} s is too long for the solid body's stiff stops: use dt <= 0.001")
         if self.family not in FAMILIES:
             raise ValueError(f"family must be one of {list(FAMILIES)}, got {self.family!r}")
         if not isinstance(self.joints, str):
@@ -278,6 +283,9 @@ class TrainConfig:
         :meth:`WormSpec.yaw_at` (``"yaw-at:J,K,…"``: 3 pitch muscles and one per yaw joint, at
         most 2); families other than ``"muscles"`` give every joint its own muscle (pitch-yaw: 5
         pitch and 4 yaw muscles)."""
+        return self._joint_spec().with_body(self.body)
+
+    def _joint_spec(self) -> WormSpec:
         per_joint = self.family != "muscles"
         nj = WormSpec().n_joints
         if self.joints == "pitch":
@@ -378,6 +386,7 @@ _LATER_FIELDS = {
                      "joints", "steer", "heading_deg", "heading_penalty", "sigma0", "family", "model_variants",
                      "init")},
     "common_nudges": False,  # runs before it nudged every candidate independently
+    "body": "permeable",  # runs before it trained the permeable worm
 }
 """Fields added after run folders were first written → the value those runs had (``config.json``
 without the field loads with it, and the digest leaves it out at that value)."""

@@ -72,6 +72,8 @@ def test_help_defaults_equal_their_sources():
     assert defaults.PRESETS == tuple(PRESETS)
     assert defaults.STRATEGIES == ALL_STRATEGIES and defaults.AGGREGATES == AGGREGATES
     assert defaults.FAMILIES == FAMILIES
+    from snakejax.model.spec import BODIES
+    assert defaults.BODIES == tuple(BODIES)
 
 
 @pytest.mark.parametrize("command", ["train", "evaluate", "animate", "demo"])

@@ -15,6 +15,7 @@ PRESETS = ("lee2009",)  # snakejax.control.controller.PRESETS
 STRATEGIES = ("restart", "metropolis", "cma-es", "snes")  # snakejax.search.anneal.ALL_STRATEGIES
 AGGREGATES = ("mean", "min")  # snakejax.train.AGGREGATES
 FAMILIES = ("muscles", "joints", "wave", "pitch-wave")  # snakejax.train.FAMILIES
+BODIES = ("solid", "permeable")  # snakejax.model.spec.BODIES
 
 TRAIN = {  # dataclasses.asdict(snakejax.train.TrainConfig())
     "strategy": "restart",
@@ -54,4 +55,5 @@ TRAIN = {  # dataclasses.asdict(snakejax.train.TrainConfig())
     "heading_penalty": 0.0,
     "model_variants": False,
     "init": (),
+    "body": "permeable",
 }

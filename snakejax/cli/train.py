@@ -12,7 +12,7 @@ import json
 import math
 import pathlib
 
-from .defaults import AGGREGATES, FAMILIES, FRICTION, STRATEGIES, TRAIN
+from .defaults import AGGREGATES, BODIES, FAMILIES, FRICTION, STRATEGIES, TRAIN
 from .options import (
     add_terrain_arguments,
     check_out_folder,
@@ -25,7 +25,7 @@ from .options import (
 # flag dest -> TrainConfig field, for the flags that map one to one
 FIELDS = {
     "population": "population", "iterations": "iterations", "seed": "seed", "joints": "joints", "steer": "steer",
-    "family": "family", "model_variants": "model_variants",
+    "family": "family", "model_variants": "model_variants", "body": "body",
     "heading_penalty": "heading_penalty", "aggregate": "aggregate", "friction": "friction", "dt": "dt",
     "strategy": "strategy", "neighbour_scale": "neighbour_scale", "r0": "r0", "cooling": "cooling", "replicas": "replicas",
     "replica_noise": "replica_noise", "march_time": "march_time", "max_pause": "max_pause", "cycles": "n_cycles",
@@ -56,6 +56,9 @@ def add_arguments(p):
                         "pitch-wave: the wave on the pitch joints of a worm with yaw joints, its yaw joints moved by "
                         "--steer's feedback alone "
                         f"(default {d['family']})")
+    p.add_argument("--body", choices=BODIES, default=None,
+                   help="the worm's body: solid (non-adjacent segments collide, stops hold; needs --dt <= 0.001) or "
+                        f"permeable (segments pass through each other, soft stops) (default {d['body']})")
     p.add_argument("--model-variants", action="store_true", default=None,
                    help="score every copy also at dt/2 and with 2x contact stiffness (the three models combined by "
                         "--aggregate): "

@@ -55,6 +55,17 @@ STOP_LAWS = ("one-sided", "symmetric")
 
 PITCH_AXIS, YAW_AXIS = (0.0, 1.0, 0.0), (0.0, 0.0, 1.0)
 
+BODIES = {
+    "solid": dict(self_collision=True, stop_law="one-sided", limit_stiffness=1.0e5, limit_damping=300.0),
+    "permeable": dict(self_collision=False, stop_law="symmetric", limit_stiffness=2000.0, limit_damping=20.0),
+}
+"""Named bodies, the :class:`WormSpec` fields each sets (:meth:`WormSpec.with_body`).
+
+``"solid"``: non-adjacent segments collide and the stops hold (one-sided, stiffness 1e5,
+damping 300).  ``"permeable"``: segments pass through each other and the stop is the soft
+symmetric spring-damper (stiffness 2000, damping 20), the model of the first shipped gaits.
+"""
+
 
 def yaw_joints_of(pattern: str, n_joints: int) -> tuple[int, ...]:
     """The yaw joints of a joint pattern (``ValueError`` naming the problem for a bad one)."""
@@ -160,8 +171,22 @@ class WormSpec:
         490 rad/s at a damping ratio of about 0.7).  The stop is explicit in the semi-implicit
         step: stable at dt ≤ 1 ms (the default is 0.5 ms); at 2 ms a strongly driven worm blows
         up, which the blow-up check reports.  Other fields as given."""
-        body = dict(self_collision=True, stop_law="one-sided", limit_stiffness=1.0e5, limit_damping=300.0)
-        return cls(**{**body, **kw})
+        return cls(**{**BODIES["solid"], **kw})
+
+    def with_body(self, body: str) -> "WormSpec":
+        """This worm with the fields of the named body of :data:`BODIES` (``"solid"`` or
+        ``"permeable"``); every other field kept."""
+        if body not in BODIES:
+            raise ValueError(f"body must be one of {list(BODIES)}, got {body!r}")
+        return dataclasses.replace(self, **BODIES[body])
+
+    @property
+    def body(self) -> str | None:
+        """The name of the body of :data:`BODIES` whose fields this spec has, else ``None``."""
+        for name, fields in BODIES.items():
+            if all(getattr(self, k) == v for k, v in fields.items()):
+                return name
+        return None
 
     @classmethod
     def yaw_at(cls, yaw_joints, pitch_muscles: int = 3, yaw_muscles: int | None = None, **kw) -> "WormSpec":

@@ -323,12 +323,32 @@ def rollout(
     check_steps(total, stride)
     prm = Params(system, len(batch))
     dt = as_dt(dt, f, batch)
-    gait = MarchPause(controller=layout.unflatten(theta, heading=config.heading), muscle_map=system.muscle_map, config=config.gait)
-    monitor = ObjectiveMonitor(gait=gait, system=system, n_cycles=config.n_cycles)
+    monitor = objective_monitor(system, theta, layout, config)
     # Everything measured is in the monitor's carry; records are only for pictures.
     (final, carry, blew, t_bad, _), records = run(prm, state, monitor, monitor.init(state), dt, total, stride,
                                                   remat, unroll)
-    start_com = jnp.stack(com_of(prm, Kinematics(prm, state)))
+    outcome = measure(system, config, state, final, carry, blew, t_bad)
+    return outcome if record_every is None else (outcome, records)
+
+
+def objective_monitor(system: System, theta: Float[ArrayLike, " *batch P"], layout: ControllerLayout,
+                      config: ObjectiveConfig) -> ObjectiveMonitor:
+    """The policy the objective runs: the march/pause gait of controllers ``theta`` wrapped in
+    the :class:`ObjectiveMonitor` (torques plus what :func:`measure` needs)."""
+    gait = MarchPause(controller=layout.unflatten(theta, heading=config.heading), muscle_map=system.muscle_map,
+                      config=config.gait)
+    return ObjectiveMonitor(gait=gait, system=system, n_cycles=config.n_cycles)
+
+
+def measure(system: System, config: ObjectiveConfig, start: State, final: State, carry: MonitorCarry, blew, t_bad
+            ) -> Outcome:
+    """The :class:`Outcome` of a rollout from ``start`` that ended in ``final`` with the
+    :class:`ObjectiveMonitor`'s ``carry`` and the simulator's blow-up flag and time (batch of
+    ``start``).  Any engine that steps the worm under the monitor's torques is scored by it
+    (:mod:`snakejax.task.witness` does so in MuJoCo)."""
+    batch = start.batch_shape
+    prm = Params(system, len(batch))
+    start_com = jnp.stack(com_of(prm, Kinematics(prm, start)))
     terrain = system.terrain
     if config.heading == 0.0:
         ahead = terrain.uphill(start_com[0], start_com[1])
@@ -346,11 +366,10 @@ def rollout(
     move = end_com - start_com
     distance = al.lead_reduce(jnp.add, move * ahead, (0,))
     drift = al.lead_reduce(jnp.add, move * left, (0,))
-    outcome = score_outcome(system, config, distance, end_time - state.time, carry.max_roll_sin, completed,
-                            blew, t_bad, carry.end_time, state.time,
-                            lateral_drift=drift, heading_err=heading_error(end_dir, config.heading),
-                            pause_bend=carry.pause_bend)
-    return outcome if record_every is None else (outcome, records)
+    return score_outcome(system, config, distance, end_time - start.time, carry.max_roll_sin, completed,
+                         blew, t_bad, carry.end_time, start.time,
+                         lateral_drift=drift, heading_err=heading_error(end_dir, config.heading),
+                         pause_bend=carry.pause_bend)
 
 
 def score_outcome(system: System, config: ObjectiveConfig, distance, elapsed, max_sin, completed, blew, t_bad,
