@@ -463,3 +463,29 @@ def test_pitch_wave_family_plays_the_wave_on_the_pitch_muscles_only():
     assert layout.n_params == 9 + 2 + 4
     with pytest.raises(ValueError, match="family 'pitch-wave' plays the wave on the pitch joints"):
         sj.TrainConfig(family="pitch-wave")
+
+
+def test_body_option_builds_the_named_body_and_checks_its_step(tmp_path):
+    """``--body solid`` trains the solid worm (self-collision, one-sided stiff stops) and refuses a
+    step its stops cannot take; a run folder from before the option loads as the permeable body;
+    a permeable gait is a valid warm start for a solid run (same parameters)."""
+    import snakejax as sj
+    from snakejax.cli.train import _init_params
+    from snakejax.train import TrainConfig
+
+    solid = TrainConfig(body="solid", family="wave").worm_spec()
+    assert solid.self_collision and solid.stop_law == "one-sided" and solid.body == "solid"
+    assert solid == sj.WormSpec(n_muscles=9).with_body("solid")
+    assert TrainConfig().worm_spec().body == "permeable"
+    with pytest.raises(ValueError, match="too long for the solid body"):
+        TrainConfig(body="solid", dt=2e-3)
+    with pytest.raises(ValueError, match="body must be one of"):
+        TrainConfig(body="rubber")
+    with pytest.raises(ValueError, match="body must be one of"):
+        sj.WormSpec().with_body("rubber")
+    old = {k: v for k, v in dataclasses.asdict(TrainConfig()).items() if k != "body"}
+    path = pathlib.Path(tmp_path) / "config.json"
+    path.write_text(json.dumps(old))
+    assert TrainConfig.from_json(path).body == "permeable"
+    params = _init_params("docs/controllers/slope02_wave_seed1.json", TrainConfig(body="solid", family="wave"))
+    assert np.array_equal(params, sj.load_controller("docs/controllers/slope02_wave_seed1.json").params)

@@ -236,14 +236,15 @@ def _config(TrainConfig, args, kind, slopes):
 
 def _init_params(name: str, config):
     """The parameters of ``--init`` controller ``name``; ``ValueError`` unless it is of the
-    run's controller family, worm and steering."""
+    run's controller family, worm and steering (a gait made on another body, solid or permeable,
+    is a valid start: its parameters mean the same on this run's body)."""
     from ..control.files import resolve_controller
 
     saved = resolve_controller(name)
     want = config.layout()
     if (saved.layout.wave != want.wave or saved.layout.n_muscles != want.n_muscles
             or saved.layout.silent_muscles != want.silent_muscles
-            or tuple(saved.layout.steer_muscles) != tuple(want.steer_muscles) or saved.spec != config.worm_spec()):
+            or tuple(saved.layout.steer_muscles) != tuple(want.steer_muscles) or saved.spec.with_body(config.body) != config.worm_spec()):
         raise ValueError(
             f"--init {name}: a {saved.layout.n_params}-parameter {'wave' if saved.layout.wave else 'tent'} controller "
             f"for {saved.spec.n_muscles} muscles{' with steering' if saved.layout.steer_muscles else ''}; this run "
