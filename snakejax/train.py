@@ -51,7 +51,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from .control.controller import DEFAULT_N_NODES, ControllerLayout
-from .control.files import controller_to_dict
+from .control.files import controller_to_dict, physics_record, task_record
 from .control.gait import GaitConfig
 from .model.spec import BODIES, WormSpec, yaw_joints_of
 from .model.system import ContactParams
@@ -272,6 +272,22 @@ class TrainConfig:
         k = float(ContactParams().stiffness)
         base = ((self.dt, k),)
         return base + ((self.dt / 2, k), (self.dt, 2 * k)) if self.model_variants else base
+
+    def physics_record(self, spec: WormSpec | None = None) -> dict:
+        """The physics the run trains under (:func:`snakejax.control.files.physics_record`)."""
+        spec = self.worm_spec() if spec is None else spec
+        return physics_record(spec, ContactParams(friction=self.friction), self.dt, self.dtype)
+
+    def task_record(self) -> dict:
+        """The task the run trains for (:func:`snakejax.control.files.task_record`); several
+        slopes are listed in ``slope`` order under ``"slopes"``."""
+        bumps = (dict(height=self.bump_height, width=self.bump_width, density=self.bump_density,
+                      first_seed=self.terrain_seed, fields=self.terrains) if self.terrain == "bumps" else None)
+        kind = "slope" if self.terrain == "flat" and self.slope != 0.0 else self.terrain
+        rec = task_record(kind, self.slope, self.heading_deg, self.march_time, self.max_pause, self.n_cycles, bumps)
+        if self.extra_slopes:
+            rec["slopes"] = list(self.slopes)
+        return rec
 
     def terrain_for(self, slope: float):
         """The terrain of one training slope (seeded bumps start at ``terrain_seed``)."""
@@ -845,7 +861,8 @@ def _train(config, out: pathlib.Path, resume: bool, progress: bool, figures: boo
     if config.rescore:
         bar.say(f"re-scoring the best on {config.rescore} fresh nudged copies...")
         expected = trainer.rescore(best)
-    controller = controller_to_dict(best, trainer.layout, trainer.spec, name=f"train-seed{config.seed}")
+    controller = controller_to_dict(best, trainer.layout, trainer.spec, name=f"train-seed{config.seed}",
+                                    physics=config.physics_record(trainer.spec), task=config.task_record())
     _write_atomic(out / "best_controller.json", (json.dumps(controller, indent=2) + "\n").encode())
     written.append("best_controller.json")
     if figures:

@@ -54,6 +54,27 @@ def test_evaluate_preset_json_text_and_file(capsys, tmp_path):
     assert stiff["score"] == float(np.asarray(direct.score)) != res["score"]
 
 
+def test_a_file_scored_under_other_physics_says_so_in_one_line(capsys, tmp_path):
+    """A file that records its physics and task, scored at another dt and on another body
+    (``--body``), gets exactly one ``note:`` line on stderr naming both; scored as made, none."""
+    import snakejax as sj
+    from snakejax.control.files import physics_record, task_record
+
+    spec = sj.WormSpec.solid()
+    path = tmp_path / "made.json"
+    save_controller(path, lee2009(), spec=spec, name="made", physics=physics_record(spec, sj.ContactParams(), 1e-3),
+                    task=task_record("flat", 0.0, 0.0, 3.0, 2.0, 3))
+    rc, res = _json(capsys, ["evaluate", "lee2009", "--json"])
+    assert rc == 0 and "note:" not in capsys.readouterr().err  # a preset records nothing to compare
+    assert main(["evaluate", str(path), "--body", "permeable", "--json"]) == 0
+    captured = capsys.readouterr()
+    notes = [line for line in captured.err.splitlines() if line.startswith("note:")]
+    assert len(notes) == 1 and "dt 0.001 -> 0.0005" in notes[0] and "body solid -> permeable" in notes[0]
+    res = json.loads(captured.out)
+    assert res["physics"]["body"] == "permeable" and "dt 0.001 -> 0.0005" in res["differs_from_file"]
+    assert res["score"] == pytest.approx(float(np.asarray(sj.evaluate(lee2009()).score)))  # the preset's body
+
+
 def test_devices_flag_errors_are_named(capsys):
     assert main(["--devices", "0", "evaluate", "--controller", "lee2009"]) == 2
     assert "--devices must be >= 1" in capsys.readouterr().err

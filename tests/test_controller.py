@@ -232,7 +232,7 @@ def test_wave_family_plays_one_profile_with_a_lag_per_muscle(tmp_path):
         lay.validate(np.zeros(8))
     spec = sj.WormSpec(n_muscles=9)
     d = controller_to_dict(theta, lay, spec, name="w")
-    assert d["version"] == 4 and d["family"] == "wave" and d["silent_muscles"] == []
+    assert d["version"] == 5 and d["family"] == "wave" and d["silent_muscles"] == []
     back = controller_from_dict(json.loads(json.dumps(d)))
     assert back.layout == lay and np.array_equal(back.params, theta)
     with pytest.raises(ValueError, match="needs version 3"):
@@ -261,7 +261,7 @@ def test_silent_muscles_play_no_wave_and_keep_their_steering():
     np.testing.assert_array_equal(tau[:, playing], ref[:, playing])
     assert np.abs(ref[:, silent]).max() > 1.0
     d = controller_to_dict(theta, lay, spec, name="pw")
-    assert d["version"] == 4 and d["silent_muscles"] == silent
+    assert d["version"] == 5 and d["silent_muscles"] == silent
     back = controller_from_dict(json.loads(json.dumps(d)))
     assert back.layout == lay and np.array_equal(back.params, theta)
     with pytest.raises(ValueError, match="'silent_muscles' field needs version 4"):
@@ -287,3 +287,36 @@ def test_wave_and_per_joint_families_score_alike_on_both_engines():
                 for e in ("jax", "auto"))
         np.testing.assert_allclose(np.asarray(a.score), np.asarray(b.score), rtol=1e-9, atol=1e-12)
         assert np.asarray(a.valid).all()
+
+
+def test_files_record_their_physics_and_task_and_name_what_differs(tmp_path):
+    """A version-5 file keeps the physics and task records it was saved with; another setting's
+    differences come back as short phrases (what ``snakejax evaluate`` prints on one line); a
+    version-4 file (no records) loads and compares to nothing; a record of the wrong type or in an
+    older version is refused."""
+    import json
+
+    from snakejax.control.files import physics_changes, physics_record, task_record
+
+    spec = sj.WormSpec.solid()
+    made = physics_record(spec, sj.ContactParams(), 1e-3)
+    task = task_record("slope", 0.2, 0.0, 3.0, 2.0, 3)
+    path = tmp_path / "g.json"
+    sj.save_controller(path, sj.lee2009(), spec=spec, name="g", physics=made, task=task)
+    saved = sj.load_controller(path)
+    assert saved.physics == made and saved.task == task and made["body"] == "solid"
+    assert len(made["fingerprint"]) == 12
+    assert physics_changes(saved, made, task) == []
+    other = physics_record(spec.with_body("permeable"), sj.ContactParams(stiffness=1e4), 5e-4)
+    assert other["fingerprint"] != made["fingerprint"]
+    changes = physics_changes(saved, other, task_record("flat", 0.0, 0.0, 3.0, 2.0, 3))
+    for phrase in ("body solid -> permeable", "self-collision True -> False", "dt 0.001 -> 0.0005",
+                   "contact stiffness 5000 -> 10000", "terrain slope -> flat", "slope 0.2 -> 0"):
+        assert phrase in changes, changes
+    d = json.loads(path.read_text())
+    old = {k: v for k, v in d.items() if k not in ("physics", "task")} | {"version": 4}
+    assert physics_changes(sj.control.files.controller_from_dict(old), other, task) == []
+    with pytest.raises(ValueError, match="'physics' field needs version 5"):
+        sj.control.files.controller_from_dict({**old, "physics": made})
+    with pytest.raises(ValueError, match="'task' must be a JSON object"):
+        sj.control.files.controller_from_dict({**d, "task": [1]})

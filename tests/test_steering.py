@@ -119,7 +119,7 @@ def test_steered_pitch_yaw_rollout_scores_on_bumps_and_files_round_trip(tmp_path
     path = tmp_path / "steer.json"
     save_controller(path, theta[0], lay, spec, name="steer")
     d = json.loads(path.read_text())
-    assert d["version"] == 4 and d["family"] == "tents" and d["steer_muscles"] == [3, 4]
+    assert d["version"] == 5 and d["family"] == "tents" and d["steer_muscles"] == [3, 4]
     saved = load_controller(path)
     assert saved.layout == lay and saved.spec == spec and saved.period == pytest.approx(theta[0, 45])
     np.testing.assert_array_equal(saved.params, theta[0])

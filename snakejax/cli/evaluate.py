@@ -2,17 +2,19 @@
 
     snakejax evaluate [--controller] lee2009|PATH.json [--slope S] [--friction MU] [--dt DT]
         [--terrain flat|slope|bumps --bump-height H --bump-width W --terrain-seed S --terrains K]
-        [--heading DEG] [--nudges K [--nudge-scale 1e-6] [--nudge-seed 0]] [--json]
+        [--heading DEG] [--body solid|permeable] [--nudges K [--nudge-scale 1e-6] [--nudge-seed 0]] [--json]
 
 Prints the score and diagnostics; with ``--json``, exactly one JSON object on stdout with
 the keys ``controller, terrain, slope, friction, dt, n_steps, score, speed,
 body_lengths_per_s, distance, time, max_roll_deg, lateral_drift, heading_error_deg,
-pause_bend_deg, fell, blew_up, completed`` (speed in length units/s, drift in length units,
+pause_bend_deg, fell, blew_up, completed, physics, task, differs_from_file`` (speed in length units/s, drift in length units,
 positive to the left of the heading).  With ``--terrains K`` (bump fields) these are means
 over the K fields and ``"terrains"`` holds the per-field spread and the fraction of fields
 whose final heading stays within 10° of the target.  A run
 that blew up prints ``blew_up: true`` with ``score``, ``speed``, ``body_lengths_per_s`` and
-``distance`` as ``null`` and exits with status 1.  Bad input (unknown preset, missing or
+``distance`` as ``null`` and exits with status 1.  A file that records the physics and task it
+was made with (``physics``, ``task``) and is scored under others gets one ``note:`` line on
+stderr naming each difference (``differs_from_file``); ``--body`` scores it on another body.  Bad input (unknown preset, missing or
 corrupt file, invalid numbers) exits with status 2 and a message on stderr.
 
 The objective is chaotic over its 15-s horizon, so one score is one draw: ``--nudges K``
@@ -30,7 +32,7 @@ import math
 
 import numpy as np
 
-from .defaults import DEFAULT_DT, FRICTION, STIFFNESS
+from .defaults import BODIES, DEFAULT_DT, FRICTION, STIFFNESS
 from .options import (
     add_controller_argument,
     add_terrain_arguments,
@@ -38,6 +40,7 @@ from .options import (
     heading_from_args,
     plain,
     terrain_from_args,
+    terrain_kind,
     terrain_label,
 )
 
@@ -47,6 +50,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     add_terrain_arguments(parser)
     parser.add_argument("--friction", type=float, default=None, help=f"Coulomb friction coefficient (default {FRICTION:g})")
     parser.add_argument("--dt", type=float, default=DEFAULT_DT, help=f"simulation step in s (default {DEFAULT_DT:g})")
+    parser.add_argument("--body", choices=BODIES, default=None,
+                        help="score on this body instead of the file's: solid (non-adjacent segments collide, stops "
+                             "hold) or permeable (default: the body the file records)")
     parser.add_argument("--stiffness", type=float, default=None,
                         help=f"ground contact stiffness per point (normal and tangential) (default {STIFFNESS:g})")
     parser.add_argument("--nudges", type=int, default=0,
@@ -61,7 +67,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from ..control.files import resolve_controller
+    import dataclasses
+    import sys
+
+    from ..control.files import physics_changes, physics_record, resolve_controller, task_record
     from ..model.system import ContactParams
     from ..task.distributed import current
     from ..task.distributed import shared_evaluate as evaluate  # each process scores its share
@@ -69,6 +78,8 @@ def run(args: argparse.Namespace) -> int:
     from ..task.objective import ObjectiveConfig, horizon_steps
 
     saved = resolve_controller(controller_from_args(args))
+    if args.body is not None:
+        saved = dataclasses.replace(saved, spec=saved.spec.with_body(args.body))
     if not math.isfinite(args.dt):
         raise ValueError(f"--dt must be finite, got {plain(args.dt)}")
     terrain = terrain_from_args(args)
@@ -88,6 +99,13 @@ def run(args: argparse.Namespace) -> int:
     K = args.terrains
     ground = dict(terrain=terrain, terrains=K, friction=friction, dt=args.dt, config=config,
                   contact=ContactParams(stiffness=stiffness, friction=friction))
+    kind = terrain_kind(args)
+    bumps = (dict(height=args.bump_height, width=args.bump_width, density=args.bump_density,
+                  first_seed=args.terrain_seed, fields=K) if kind == "bumps" else None)
+    physics = physics_record(saved.spec, ground["contact"], args.dt)
+    task = task_record(kind, args.slope, args.heading, config.gait.march_time, config.gait.max_pause,
+                       config.n_cycles, bumps)
+    changes = physics_changes(saved, physics, task)
     outcome = evaluate(saved.params, spec=saved.spec, layout=saved.layout, **ground)
     recs = as_records(outcome) if K > 1 else as_records(outcome)[:1]
     rec = _mean_record(recs)
@@ -112,6 +130,9 @@ def run(args: argparse.Namespace) -> int:
         "fell": rec["fell"],
         "blew_up": rec["blew_up"],
         "completed": rec["completed"],
+        "physics": physics,
+        "task": task,
+        "differs_from_file": changes,
     }
     if K > 1:
         ok = [r for r in recs if not r["blew_up"]]
@@ -143,6 +164,9 @@ def run(args: argparse.Namespace) -> int:
         }
     if not current().is_main:  # a multi-process run: process 0 prints
         return 1 if result["blew_up"] else 0
+    if changes:  # one line, so an old gait is never silently scored on a new body
+        print(f"note: {saved.name or 'this controller'} was made under other physics or task: " + "; ".join(changes),
+              file=sys.stderr)
     if args.json:
         print(json.dumps(result))
     else:

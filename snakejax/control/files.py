@@ -1,10 +1,10 @@
 """Controller files: JSON holding a flat parameter vector, its layout and the worm it was learned for.
 
-Format (``"format": "snakejax.controller"``, ``"version": 4``)::
+Format (``"format": "snakejax.controller"``, ``"version": 5``)::
 
     {
       "format": "snakejax.controller",
-      "version": 4,
+      "version": 5,
       "name": "lee2009",                     # optional label
       "n_nodes": 9,                          # N, tent functions per muscle
       "n_muscles": 3,
@@ -17,11 +17,19 @@ Format (``"format": "snakejax.controller"``, ``"version": 4``)::
       "silent_muscles": [],                  # a wave's muscles without open-loop torque (version 4)
       "params": [w_00, ..., w_28, T, g...],  # n_muscles*N + 1 + n_steer numbers (snakejax.control.controller);
                                              # a wave: N weights, T, lag, g...
-      "spec": {"n_segments": 10, ...}        # the WormSpec fields it was learned for
+      "spec": {"n_segments": 10, ...},       # the WormSpec fields it was learned for
+      "physics": {"dt": 0.001, ...},         # optional: the physics it was learned under (version 5)
+      "task": {"terrain": "flat", ...}       # optional: the task it was learned for (version 5)
     }
 
-Version 1 files (no steering fields), version 2 files (no family: tents) and version 3 files
-(no silent muscles) still load, to the same controller and the same score.
+``physics`` (:func:`physics_record`) names the body, the ground contact law, the step and
+precision, with a ``fingerprint`` of all of it and the spec; ``task`` (:func:`task_record`) the
+terrain, slope, bumps, heading and gait timing.  :func:`physics_changes` lists how another
+setting differs from a file's, so a gait is never silently scored on another body.
+
+Version 1 files (no steering fields), version 2 files (no family: tents), version 3 files
+(no silent muscles) and version 4 files (no physics or task) still load, to the same
+controller and the same score.
 
 :func:`load_controller` raises ``FileNotFoundError`` for a missing file and ``ValueError``
 naming the problem for anything else (not JSON, wrong format, missing or inconsistent
@@ -31,6 +39,7 @@ fields, out-of-bounds parameters, an invalid spec).
 from __future__ import annotations
 
 import dataclasses
+import hashlib
 import json
 import math
 import os
@@ -41,8 +50,8 @@ from ..model.spec import WormSpec
 from .controller import PRESETS, ControllerLayout
 
 FORMAT = "snakejax.controller"
-VERSION = 4
-READABLE_VERSIONS = (1, 2, 3, 4)
+VERSION = 5
+READABLE_VERSIONS = (1, 2, 3, 4, 5)
 FAMILIES = ("tents", "wave")
 
 
@@ -55,12 +64,16 @@ class SavedController:
         layout: its :class:`~snakejax.control.controller.ControllerLayout`.
         spec: the :class:`~snakejax.model.spec.WormSpec` it was learned for.
         name: a label (preset name or file stem).
+        physics: the :func:`physics_record` it was learned under, or None (not recorded).
+        task: the :func:`task_record` it was learned for, or None (not recorded).
     """
 
     params: np.ndarray
     layout: ControllerLayout
     spec: WormSpec
     name: str = ""
+    physics: dict | None = None
+    task: dict | None = None
 
     @property
     def period(self) -> float:
@@ -104,10 +117,71 @@ def spec_from_dict(d) -> WormSpec:
         raise ValueError(f"invalid 'spec': {e}") from None
 
 
+def physics_record(spec: WormSpec, contact, dt: float, dtype: str = "float32") -> dict:
+    """The physics a gait is made or scored under: the body, the ground contact law
+    (:class:`~snakejax.model.system.ContactParams`), the step (s) and precision, and a
+    ``fingerprint`` (12 hex digits) of these and every spec field."""
+    rec = {
+        "body": spec.body or "custom",
+        "self_collision": bool(spec.self_collision),
+        "stop_law": spec.stop_law,
+        "limit_stiffness": float(spec.limit_stiffness),
+        "limit_damping": float(spec.limit_damping),
+        "contact": {
+            "law": f"penalty spring-damper, {contact.friction_model} friction",
+            "stiffness": float(contact.stiffness), "damping": float(contact.damping),
+            "friction": float(contact.friction), "tangential_stiffness": float(contact.tangential_stiffness),
+            "tangential_damping": float(contact.tangential_damping),
+        },
+        "dt": float(dt),
+        "dtype": str(dtype),
+    }
+    text = json.dumps({"physics": rec, "spec": spec_to_dict(spec)}, sort_keys=True)
+    rec["fingerprint"] = hashlib.sha256(text.encode()).hexdigest()[:12]
+    return rec
+
+
+def task_record(terrain: str, slope: float, heading_deg: float, march_time: float, max_pause: float,
+                n_cycles: int, bumps: dict | None = None) -> dict:
+    """The task a gait is made or scored for: terrain kind, slope, bump field (or None),
+    target heading (degrees) and gait timing (s)."""
+    return {"terrain": terrain, "slope": float(slope), "bumps": bumps, "heading_deg": float(heading_deg),
+            "march_time": float(march_time), "max_pause": float(max_pause), "n_cycles": int(n_cycles)}
+
+
+_SHOWN = {"body": "body", "self_collision": "self-collision", "stop_law": "stops", "dt": "dt", "dtype": "precision",
+          "terrain": "terrain", "slope": "slope", "bumps": "bumps", "heading_deg": "heading",
+          "march_time": "march time", "max_pause": "max pause", "n_cycles": "cycles"}
+
+
+def physics_changes(saved: SavedController, physics: dict | None = None, task: dict | None = None) -> list[str]:
+    """How ``physics`` and ``task`` differ from what ``saved`` records, as short phrases
+    (``"dt 0.001 -> 0.0005"``); [] when they agree or the file records nothing to compare."""
+    out = []
+    for mine, theirs in ((saved.physics, physics), (saved.task, task)):
+        if mine is None or theirs is None:
+            continue
+        for key, label in _SHOWN.items():
+            if key in mine and key in theirs and mine[key] != theirs[key]:
+                out.append(f"{label} {_short(mine[key])} -> {_short(theirs[key])}")
+        a, b = mine.get("contact"), theirs.get("contact")
+        if a is not None and b is not None:
+            for key in sorted(set(a) & set(b)):
+                if a[key] != b[key]:
+                    out.append(f"contact {key} {_short(a[key])} -> {_short(b[key])}")
+    return out
+
+
+def _short(v) -> str:
+    return f"{v:g}" if isinstance(v, float) else str(v)
+
+
 def controller_to_dict(
-    params, layout: ControllerLayout | None = None, spec: WormSpec | None = None, name: str = ""
+    params, layout: ControllerLayout | None = None, spec: WormSpec | None = None, name: str = "",
+    physics: dict | None = None, task: dict | None = None,
 ) -> dict:
-    """The JSON object for ``params`` (validated against ``layout``)."""
+    """The JSON object for ``params`` (validated against ``layout``), with the ``physics`` and
+    ``task`` records it was made with where given."""
     spec = WormSpec() if spec is None else spec
     layout = ControllerLayout(n_muscles=spec.n_muscles) if layout is None else layout
     if layout.n_muscles != spec.n_muscles:
@@ -130,14 +204,17 @@ def controller_to_dict(
         "silent_muscles": list(layout.silent_muscles),
         "params": [float(x) for x in theta],
         "spec": spec_to_dict(spec),
+        **({} if physics is None else {"physics": physics}),
+        **({} if task is None else {"task": task}),
     }
 
 
 def save_controller(
-    path, params, layout: ControllerLayout | None = None, spec: WormSpec | None = None, name: str = ""
+    path, params, layout: ControllerLayout | None = None, spec: WormSpec | None = None, name: str = "",
+    physics: dict | None = None, task: dict | None = None,
 ) -> None:
-    """Write ``params`` (validated) with its layout and spec to ``path`` as JSON."""
-    d = controller_to_dict(params, layout, spec, name)
+    """Write ``params`` (validated) with its layout, spec and the records given to ``path`` as JSON."""
+    d = controller_to_dict(params, layout, spec, name, physics=physics, task=task)
     with open(path, "w") as fh:
         json.dump(d, fh, indent=2)
         fh.write("\n")
@@ -180,6 +257,11 @@ def controller_from_dict(d, where: str = "controller") -> SavedController:
         raise ValueError(f"{where}: the 'family' field needs version 3")
     if version < 4 and "silent_muscles" in d:
         raise ValueError(f"{where}: the 'silent_muscles' field needs version 4")
+    for key in ("physics", "task"):
+        if key in d and version < 5:
+            raise ValueError(f"{where}: the {key!r} field needs version 5")
+        if key in d and not isinstance(d[key], dict):
+            raise ValueError(f"{where}: {key!r} must be a JSON object, got {type(d[key]).__name__}")
     family = d.get("family", "tents")
     if family not in FAMILIES:
         raise ValueError(f"{where}: 'family' must be one of {list(FAMILIES)}, got {family!r}")
@@ -232,7 +314,8 @@ def controller_from_dict(d, where: str = "controller") -> SavedController:
     T = theta[layout.period_index]
     if not math.isclose(T, period, rel_tol=1e-9, abs_tol=1e-12):
         raise ValueError(f"{where}: 'period' = {period!r} disagrees with the period parameter {T!r}")
-    return SavedController(params=theta, layout=layout, spec=spec, name=str(d.get("name", "")))
+    return SavedController(params=theta, layout=layout, spec=spec, name=str(d.get("name", "")),
+                           physics=d.get("physics"), task=d.get("task"))
 
 
 def load_controller(path) -> SavedController:
