@@ -245,3 +245,32 @@ def test_kernel_ab_refuses_a_folder_without_snakejax(tmp_path):
     res = subprocess.run([sys.executable, str(ROOT / "experiments" / "kernel_ab.py"), "--old", str(tmp_path)],
                          capture_output=True, text=True)
     assert res.returncode == 2 and "--old must name a checkout holding snakejax/" in res.stderr
+
+
+def test_mujoco_reference_quick_scores_in_both_witnesses_and_resumes(tmp_path):
+    """One shipped gait, 2 copies, the quick objective: snakejax, MuJoCo (default and stiff
+    contact) and ODE rows land in scores.csv and the summary; a second run redoes nothing."""
+    _run("mujoco_reference.py", "--controllers", "wave=docs/controllers/slope02_wave_seed1.json", "--out", str(tmp_path))
+    rows = _rows(tmp_path / "scores.csv")
+    engines = {r["engine"] for r in rows}
+    assert {"snakejax", "mujoco_default", "mujoco_stiff"} <= engines
+    assert all(r["completed"] == "1" and r["blew_up"] == "0" for r in rows)
+    info = json.loads((tmp_path / "summary.json").read_text())
+    wave = info["controllers"]["wave"]
+    assert wave["snakejax"]["copies"] == 2 and wave["mujoco_stiff"]["ratio_to_snakejax"] is not None
+    assert info["mujoco"]["self_collision"] is True and info["mujoco"]["joint_ranges"] is True
+    stamp = (tmp_path / "scores.csv").stat().st_mtime_ns
+    out = _run("mujoco_reference.py", "--controllers", "wave=docs/controllers/slope02_wave_seed1.json",
+               "--out", str(tmp_path))
+    assert (tmp_path / "scores.csv").stat().st_mtime_ns == stamp and "mujoco_default:" not in out
+
+
+def test_collision_cost_quick_reports_both_bodies_in_both_engines(tmp_path):
+    _run("collision_cost.py", "--out", str(tmp_path))
+    doc = json.loads((tmp_path / "collision_cost.json").read_text())
+    rows = doc["results"]
+    assert {(r["engine"], r["body"]) for r in rows} == {(e, b) for e in ("kernel", "mujoco") for b in ("solid", "permeable")}
+    assert all(r["candidate_steps_per_s"] > 0 for r in rows)
+    s = doc["summary"]["folding"]
+    assert 0 < s["kernel_solid_vs_permeable_wall"] < 2 and s["kernel_vs_mujoco_solid_wall"] > 0
+    assert doc["machine"]["cpu_model"] and doc["machine"]["vector_isa"]
