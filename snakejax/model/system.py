@@ -106,10 +106,10 @@ class SelfContact(eqx.Module):
     Per contact point of depth d > 0 with relative normal velocity v_n (B relative to A along
     the normal from A to B): ``f_n = max(0, k d − c v_n)``; friction is Coulomb regularised by
     velocity, ``f_t = −μ f_n v_t / sqrt(|v_t|² + ε²)``.  A face pressed on a face carries four
-    points, as a face on the ground carries its four corners.  The default spring is four times
-    the ground's, so a segment swung into another by the full muscle torque stays within 5 % of
-    a side of it; the damping keeps the ground's ratio ``c = 0.5 sqrt(k m)`` (unit mass); the
-    friction coefficient is the ground's.
+    points, as a face on the ground carries its four corners.  The default spring is twenty
+    times the ground's, so the segments of the fastest gaits, thrown into loops, stay within 5 %
+    of a side of each other; the damping keeps the ground's ratio ``c = 0.5 sqrt(k m)`` (unit
+    mass); the friction coefficient is the ground's.  Stable at dt ≤ 1 ms.
     """
 
     stiffness: Float[Array, ""]
@@ -117,7 +117,7 @@ class SelfContact(eqx.Module):
     friction: Float[Array, ""]
     velocity_eps: Float[Array, ""]
 
-    def __init__(self, stiffness=2.0e4, damping=70.7, friction=1.0, velocity_eps=0.01):
+    def __init__(self, stiffness=1.0e5, damping=158.0, friction=1.0, velocity_eps=0.01):
         vals = dict(stiffness=stiffness, damping=damping, friction=friction, velocity_eps=velocity_eps)
         _check_constants("SelfContact", vals)
         f = jnp.result_type(float)

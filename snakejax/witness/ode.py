@@ -11,7 +11,7 @@ non-adjacent pair (up to 8 points); ``dContactApprox1`` friction with μ; the bi
 :func:`solver_messages`, not printed).  Contacts are soft, each the spring-damper (k, c) of snakejax's laws at the
 step h, ``ERP = h k / (h k + c)``, ``CFM = 1 / (h k + c)``: the ground's
 :class:`~snakejax.model.system.ContactParams` (k = 5000, c = 35.4 per point) and the segments'
-:class:`~snakejax.model.system.SelfContact` (k = 2e4, c = 70.7); the solver, the contact points
+:class:`~snakejax.model.system.SelfContact` (k = 1e5, c = 158); the solver, the contact points
 and the friction cone are ODE's own.  Planes only (no height fields).
 """
 
