@@ -188,7 +188,7 @@ def test_gradient_through_self_contact_matches_finite_differences():
     # central differences.
     system = sj.make_system(sj.WormSpec.solid(n_segments=3, n_muscles=1, joint_limit=np.pi), gravity=0.0,
                             dtype="float64")
-    state0 = sj.initial_state(system, clearance=5.0, q=[1.9, 1.9])
+    state0 = sj.initial_state(system, clearance=5.0, q=[1.6, 1.6])
 
     def final(u):
         traj = sj.simulate(system, state0, lambda t: jnp.stack([u, u]), 1e-3, 100)
@@ -204,7 +204,7 @@ def test_gradient_through_self_contact_matches_finite_differences():
     # The contact is engaged: without self-collision the same fold passes through.
     free = sj.make_system(sj.WormSpec.solid(n_segments=3, n_muscles=1, joint_limit=np.pi, self_collision=False),
                           gravity=0.0, dtype="float64")
-    traj = sj.simulate(free, sj.initial_state(free, clearance=5.0, q=[1.9, 1.9]), lambda t: jnp.full((2,), u0), 1e-3,
+    traj = sj.simulate(free, sj.initial_state(free, clearance=5.0, q=[1.6, 1.6]), lambda t: jnp.full((2,), u0), 1e-3,
                        100)
     assert float(traj.final.q[0]) > float(value) + 0.05
 

@@ -119,8 +119,9 @@ def spec_from_dict(d) -> WormSpec:
 
 def physics_record(spec: WormSpec, contact, dt: float, dtype: str = "float32") -> dict:
     """The physics a gait is made or scored under: the body, the ground contact law
-    (:class:`~snakejax.model.system.ContactParams`), the step (s) and precision, and a
-    ``fingerprint`` (12 hex digits) of these and every spec field."""
+    (:class:`~snakejax.model.system.ContactParams`), the segment contact law
+    (:class:`~snakejax.model.system.SelfContact`, None without self-collision), the step (s)
+    and precision, and a ``fingerprint`` (12 hex digits) of these and every spec field."""
     rec = {
         "body": spec.body or "custom",
         "self_collision": bool(spec.self_collision),
@@ -133,9 +134,17 @@ def physics_record(spec: WormSpec, contact, dt: float, dtype: str = "float32") -
             "friction": float(contact.friction), "tangential_stiffness": float(contact.tangential_stiffness),
             "tangential_damping": float(contact.tangential_damping),
         },
+        "self_contact": None,
         "dt": float(dt),
         "dtype": str(dtype),
     }
+    if spec.self_collision:
+        from ..model.system import SelfContact
+
+        sc = SelfContact()
+        rec["self_contact"] = {"law": "penalty spring-damper, velocity-regularised Coulomb friction",
+                               "stiffness": float(sc.stiffness), "damping": float(sc.damping),
+                               "friction": float(sc.friction)}
     text = json.dumps({"physics": rec, "spec": spec_to_dict(spec)}, sort_keys=True)
     rec["fingerprint"] = hashlib.sha256(text.encode()).hexdigest()[:12]
     return rec
@@ -164,11 +173,12 @@ def physics_changes(saved: SavedController, physics: dict | None = None, task: d
         for key, label in _SHOWN.items():
             if key in mine and key in theirs and mine[key] != theirs[key]:
                 out.append(f"{label} {_short(mine[key])} -> {_short(theirs[key])}")
-        a, b = mine.get("contact"), theirs.get("contact")
-        if a is not None and b is not None:
-            for key in sorted(set(a) & set(b)):
-                if a[key] != b[key]:
-                    out.append(f"contact {key} {_short(a[key])} -> {_short(b[key])}")
+        for law in ("contact", "self_contact"):
+            a, b = mine.get(law), theirs.get(law)
+            if isinstance(a, dict) and isinstance(b, dict):
+                for key in sorted(set(a) & set(b)):
+                    if a[key] != b[key]:
+                        out.append(f"{law.replace('_', '-')} {key} {_short(a[key])} -> {_short(b[key])}")
     return out
 
 
