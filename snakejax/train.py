@@ -188,6 +188,7 @@ class TrainConfig:
     model_variants: bool = False
     init: tuple[float, ...] = ()
     body: str = "permeable"
+    soft_contact: float = 1.0
 
     def __post_init__(self):
         # numpy / JAX scalars become the Python numbers config.json holds
@@ -237,6 +238,9 @@ class TrainConfig:
             self.terrain_for(slope)  # range checks of the terrain options
         if self.terrains > 1 and self.terrain != "bumps":
             raise ValueError(f"terrains={self.terrains} needs terrain 'bumps' (a plane has one field)")
+        if not (math.isfinite(self.soft_contact) and 0.0 < self.soft_contact <= 1.0):
+            raise ValueError(f"soft_contact must be in (0, 1] (a fraction of the default contact stiffness), "
+                             f"got {self.soft_contact}")
         if self.body not in BODIES:
             raise ValueError(f"body must be one of {list(BODIES)}, got {self.body!r}")
         if self.body == "solid" and self.dt > 1e-3:
@@ -265,18 +269,32 @@ class TrainConfig:
                                  f"{self.joints!r}{' with steering' if self.steer else ''} has {layout.n_params}")
             anneal.check_start(np.asarray(self.init), *layout.bounds())
 
-    def models(self) -> tuple[tuple[float, float], ...]:
-        """The (dt, contact stiffness) pairs every copy is scored with: the model, and with
-        ``model_variants`` also half the step and twice the stiffness (combined by ``aggregate``,
-        like the slopes: a gait cannot profit from the discretisation or the contact spring)."""
-        k = float(ContactParams().stiffness)
-        base = ((self.dt, k),)
-        return base + ((self.dt / 2, k), (self.dt, 2 * k)) if self.model_variants else base
+    def models(self) -> tuple[tuple[float, ContactParams], ...]:
+        """The (dt, ground contact) models every copy is scored with, combined by ``aggregate``
+        like the slopes: the model itself; with ``model_variants`` also half the step and twice
+        the stiffness (a gait cannot profit from the discretisation or the contact spring); with
+        ``soft_contact`` s < 1 also the ground at √s and s of the default stiffness, the damping
+        scaled by the square root of the same fraction (the same damping ratio): gaits that hold
+        on softer ground, as MuJoCo's default contact is."""
+        default = ContactParams()
+        k, c = float(default.stiffness), float(default.damping)
+
+        def ground(stiffness, damping=c):
+            return ContactParams(stiffness=stiffness, damping=damping, friction=self.friction)
+
+        out = [(self.dt, ground(k))]
+        if self.model_variants:
+            out += [(self.dt / 2, ground(k)), (self.dt, ground(2 * k))]
+        if self.soft_contact < 1.0:
+            out += [(self.dt, ground(k * f, c * math.sqrt(f))) for f in (math.sqrt(self.soft_contact), self.soft_contact)]
+        return tuple(out)
 
     def physics_record(self, spec: WormSpec | None = None) -> dict:
         """The physics the run trains under (:func:`snakejax.control.files.physics_record`)."""
         spec = self.worm_spec() if spec is None else spec
-        return physics_record(spec, ContactParams(friction=self.friction), self.dt, self.dtype)
+        models = [dict(dt=dt, stiffness=float(c.stiffness), damping=float(c.damping)) for dt, c in self.models()]
+        return physics_record(spec, ContactParams(friction=self.friction), self.dt, self.dtype,
+                              models=models if len(models) > 1 else None)
 
     def task_record(self) -> dict:
         """The task the run trains for (:func:`snakejax.control.files.task_record`); several
@@ -403,6 +421,7 @@ _LATER_FIELDS = {
                      "init")},
     "common_nudges": False,  # runs before it nudged every candidate independently
     "body": "permeable",  # runs before it trained the permeable worm
+    "soft_contact": 1.0,
 }
 """Fields added after run folders were first written → the value those runs had (``config.json``
 without the field loads with it, and the digest leaves it out at that value)."""
@@ -483,14 +502,14 @@ class Trainer:
         scores, valid = [], []
         for slope in self.config.slopes:
             per_model, ok_model = [], []
-            for (dt, stiffness), n_steps in zip(self.config.models(), self.model_steps, strict=True):
+            for (dt, contact), n_steps in zip(self.config.models(), self.model_steps, strict=True):
                 out = distributed.shared_evaluate(  # each process of a multi-process run scores its share
                     theta,
                     spec=self.spec,
                     terrain=self.config.terrain_for(slope),
                     terrains=self.config.terrains,
                     friction=self.config.friction,
-                    contact=ContactParams(stiffness=stiffness, friction=self.config.friction),
+                    contact=contact,
                     dt=dt,
                     config=self.objective,
                     layout=self.layout,

@@ -396,12 +396,13 @@ def test_model_variants_score_the_mean_of_three_models():
     timing = dict(march_time=0.4, max_pause=0.2, n_cycles=1, replicas=1)
     theta = np.stack([lee2009(), lee2009() * 0.9 + 0.05])
     mixed = Trainer(TrainConfig(model_variants=True, **timing))
-    assert mixed.config.models() == ((5e-4, 5e3), (2.5e-4, 5e3), (5e-4, 1e4))  # the default dt, half, stiff
+    models = [(dt, float(c.stiffness)) for dt, c in mixed.config.models()]
+    assert models == [(5e-4, 5e3), (2.5e-4, 5e3), (5e-4, 1e4)]  # the default dt, half, stiff
     plain = Trainer(TrainConfig(**timing))
     assert mixed.steps_per_candidate == sum(mixed.model_steps) > 3 * plain.steps_per_candidate
     cfg = mixed.objective
     parts = [sj.evaluate(theta, config=cfg, dt=dt, n_steps=n, contact=sj.ContactParams(stiffness=k))
-             for (dt, k), n in zip(mixed.config.models(), mixed.model_steps, strict=True)]
+             for (dt, k), n in zip(models, mixed.model_steps, strict=True)]
     want = np.mean([np.asarray(o.score, np.float64) for o in parts], 0)
     got, ok = mixed.evaluate(theta)
     np.testing.assert_array_equal(got, want)
@@ -489,3 +490,23 @@ def test_body_option_builds_the_named_body_and_checks_its_step(tmp_path):
     assert TrainConfig.from_json(path).body == "permeable"
     params = _init_params("docs/controllers/slope02_wave_seed1.json", TrainConfig(body="solid", family="wave"))
     assert np.array_equal(params, sj.load_controller("docs/controllers/slope02_wave_seed1.json").params)
+
+
+def test_soft_contact_adds_softer_grounds_at_the_same_damping_ratio():
+    """``--soft-contact S``: every copy also scored on ground at √S and S of the default stiffness,
+    damping scaled by the square root (the same ratio); the run records its models; S outside
+    (0, 1] is refused."""
+    from snakejax.train import TrainConfig
+
+    models = TrainConfig(soft_contact=0.04).models()
+    k = [float(c.stiffness) for _, c in models]
+    assert k == pytest.approx([5e3, 1e3, 200.0])
+    ratio = [float(c.damping) / np.sqrt(float(c.stiffness)) for _, c in models]
+    assert ratio == pytest.approx([ratio[0]] * 3)
+    assert all(dt == 5e-4 for dt, _ in models) and len(TrainConfig().models()) == 1
+    rec = TrainConfig(soft_contact=0.04).physics_record()
+    assert [m["stiffness"] for m in rec["models"]] == pytest.approx(k)
+    assert TrainConfig().physics_record()["models"] is None
+    for bad in (0.0, 1.5, float("nan")):
+        with pytest.raises(ValueError, match="soft_contact must be in"):
+            TrainConfig(soft_contact=bad)

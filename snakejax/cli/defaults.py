@@ -56,4 +56,5 @@ TRAIN = {  # dataclasses.asdict(snakejax.train.TrainConfig())
     "model_variants": False,
     "init": (),
     "body": "permeable",
+    "soft_contact": 1.0,
 }

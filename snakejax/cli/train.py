@@ -26,6 +26,7 @@ from .options import (
 FIELDS = {
     "population": "population", "iterations": "iterations", "seed": "seed", "joints": "joints", "steer": "steer",
     "family": "family", "model_variants": "model_variants", "body": "body",
+    "soft_contact": "soft_contact",
     "heading_penalty": "heading_penalty", "aggregate": "aggregate", "friction": "friction", "dt": "dt",
     "strategy": "strategy", "neighbour_scale": "neighbour_scale", "r0": "r0", "cooling": "cooling", "replicas": "replicas",
     "replica_noise": "replica_noise", "march_time": "march_time", "max_pause": "max_pause", "cycles": "n_cycles",
@@ -59,6 +60,10 @@ def add_arguments(p):
     p.add_argument("--body", choices=BODIES, default=None,
                    help="the worm's body: solid (non-adjacent segments collide, stops hold; needs --dt <= 0.001) or "
                         f"permeable (segments pass through each other, soft stops) (default {d['body']})")
+    p.add_argument("--soft-contact", type=float, default=None, metavar="S",
+                   help="also score every copy on softer ground, at sqrt(S) and S of the default contact stiffness "
+                        "(0 < S <= 1; combined by --aggregate): gaits that hold on soft ground such as MuJoCo's "
+                        f"default contact (default {d['soft_contact']:g}: off)")
     p.add_argument("--model-variants", action="store_true", default=None,
                    help="score every copy also at dt/2 and with 2x contact stiffness (the three models combined by "
                         "--aggregate): "
