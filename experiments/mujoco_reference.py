@@ -14,7 +14,8 @@ bumps: MuJoCo gets a height field sampled from the same field, seed ``--terrain-
 
 Rows go to ``scores.csv`` in ``--out`` as each (controller, engine) finishes, so a killed run
 resumes where it stopped; ``summary.json`` holds, per controller and engine, the mean, std and
-the ratio of the mean to snakejax's, with the settings.  Prints a table.
+the ratio of the mean to snakejax's, with the settings, and ``table.md`` the same as a markdown
+table.  Prints a table.
 
     python experiments/mujoco_reference.py [--controllers LABEL=PATH ...] [--copies 32]
         [--contacts default,stiff] [--slope S | --terrain bumps] [--quick] [--out DIR]
@@ -65,6 +66,29 @@ def summarise(rows: list[dict]) -> dict:
         for name, e in engines.items():
             e["ratio_to_snakejax"] = e["mean"] / base if base and name != "snakejax" else None
     return out
+
+
+ENGINE_NAMES = {"snakejax": "snakejax", "mujoco_default": "MuJoCo default", "mujoco_stiff": "MuJoCo stiff",
+                "ode": "ODE 1 ms"}
+
+
+def markdown_table(table: dict) -> str:
+    """The summary as a markdown table: one row per controller, mean ± std per engine, the ratio
+    to snakejax in brackets."""
+    engines = [e for e in ENGINE_NAMES if any(e in per for per in table.values())]
+    lines = ["| gait | " + " | ".join(ENGINE_NAMES[e] for e in engines) + " |", "|---" * (len(engines) + 1) + "|"]
+    for label, per in table.items():
+        cells = []
+        for e in engines:
+            v = per.get(e)
+            if v is None:
+                cells.append("")
+                continue
+            ratio = "" if v["ratio_to_snakejax"] is None else f" ({100 * v['ratio_to_snakejax']:.0f} %)"
+            fell = f", {v['fell']} fell" if v["fell"] else ""
+            cells.append(f"{v['mean']:+.2f} ± {v['std']:.2f}{ratio}{fell}")
+        lines.append(f"| `{label}` | " + " | ".join(cells) + " |")
+    return "\n".join(lines) + "\n"
 
 
 def main(argv=None):
@@ -156,6 +180,7 @@ def main(argv=None):
         controllers=table,
     )
     (out_dir / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
+    (out_dir / "table.md").write_text(markdown_table(table))
     engines = ["snakejax"] + [f"mujoco_{c}" for c in contacts] + (["ode"] if use_ode else [])
     print(f"{'controller':28s}" + "".join(f"{e:>24s}" for e in engines))
     for label, per in table.items():

@@ -18,7 +18,10 @@ elementwise per candidate.  Read top-down, one stage a module:
   value-and-gradient) lowered from its jaxpr to C++ over SIMD lanes, built on first use,
   called through ``jax.ffi``; ``evaluate`` runs it (pure-JAX fallback).
 * :mod:`snakejax.task` — the original's objective (monitor, outcome, score), batched
-  evaluation in fixed chunks, sharding over devices, gradients, chaos diagnostics.
+  evaluation in fixed chunks, sharding over devices, gradients, chaos diagnostics, the
+  solidity audit.
+* :mod:`snakejax.witness` — the outside engines (MuJoCo, ODE) driven by the task's own gait
+  code and scored by its objective.
 * :mod:`snakejax.search` — problems, budgets and results, restart / Metropolis annealing
   (ask/tell), the library optimizers (optimistix, jaxopt, optax, evosax), smoothing, the
   evaluation ledger.
