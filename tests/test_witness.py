@@ -77,6 +77,7 @@ def _random_state(system, seed):
 def test_state_round_trip_and_body_poses(spec):
     """A snakejax state written into MuJoCo reads back unchanged, and MuJoCo's body positions and
     velocities equal snakejax's kinematics of it (pitch and yaw hinges)."""
+    x64 = jax.config.jax_enable_x64
     jax.config.update("jax_enable_x64", True)
     try:
         system = sj.make_system(spec, dtype=jnp.float64)
@@ -99,7 +100,7 @@ def test_state_round_trip_and_body_poses(spec):
                 mujoco.mj_objectVelocity(model, d, mujoco.mjtObj.mjOBJ_BODY, body, v, 1)
                 np.testing.assert_allclose(v, [float(kin.v[b][k][i]) for k in range(6)], atol=1e-9)
     finally:
-        jax.config.update("jax_enable_x64", False)
+        jax.config.update("jax_enable_x64", x64)  # as the other modules of this process set it
 
 
 def test_ode_state_round_trip():
@@ -110,6 +111,7 @@ def test_ode_state_round_trip():
     reason = ode.ode_unavailable()
     if reason:
         pytest.skip(reason)
+    x64 = jax.config.jax_enable_x64
     jax.config.update("jax_enable_x64", True)
     try:
         spec = sj.WormSpec.pitch_yaw()
@@ -123,7 +125,7 @@ def test_ode_state_round_trip():
         for name in ("pos", "quat", "vel", "q", "qd"):
             np.testing.assert_allclose(back[name], getattr(batch, name), atol=1e-9, err_msg=name)
     finally:
-        jax.config.update("jax_enable_x64", False)
+        jax.config.update("jax_enable_x64", x64)  # as the other modules of this process set it
 
 
 def _contact_pairs(model, data) -> set[tuple[int, int]]:
