@@ -54,22 +54,31 @@ class Engine(abc.ABC):
 
 
 def witness_evaluate(
-    engine: Engine,
+    engine,
     params: Float[ArrayLike, " *B P"],
     *,
     spec: WormSpec,
     layout: ControllerLayout,
-    terrain: Terrain,
-    friction: float,
-    config: ObjectiveConfig,
+    terrain: Terrain | float = 0.0,
+    friction: float = 1.0,
+    config: ObjectiveConfig | None = None,
     n_steps: int | None = None,
 ) -> Outcome:
-    """Score controllers ``params`` (B, P) (or one, (P,)) with ``engine`` (which holds B copies of
-    ``spec`` on ``terrain``); numpy :class:`Outcome` fields of shape (B,) (or scalars)."""
+    """Score controllers ``params`` (B, P) (or one, (P,)) in an outside engine; numpy
+    :class:`Outcome` fields of shape (B,) (or scalars).
+
+    ``engine`` is an :class:`Engine` holding one copy of ``spec`` on ``terrain`` per row, or a
+    callable ``(terrain, copies) -> Engine`` that builds one.  ``terrain`` is a
+    :class:`~snakejax.model.terrain.Terrain` or a slope ratio; ``n_steps`` defaults to the
+    objective's horizon at the engine's step.
+    """
+    config = ObjectiveConfig() if config is None else config
+    terrain = as_terrain(terrain)
     theta = np.asarray(layout.validate(params), np.float64)
     single = theta.ndim == 1
     theta = np.atleast_2d(theta)
     B = theta.shape[0]
+    engine = engine if isinstance(engine, Engine) else engine(terrain, B)
     dt = float(engine.dt)
     n_steps = horizon_steps(config, dt) if n_steps is None else int(n_steps)
     if n_steps < 1:

@@ -32,7 +32,7 @@ from ..model.state import State
 from ..model.terrain import Plane, Terrain
 from ..physics.simulate import DEFAULT_DT
 from ..task.objective import ObjectiveConfig, Outcome
-from .loop import Engine, as_terrain, quat_matrix, witness_evaluate
+from .loop import Engine, quat_matrix, witness_evaluate
 
 CONTACTS = {"default": None, "stiff": (0.005, 1.0)}
 """MuJoCo contact models by name → ``solref`` (None: MuJoCo's default)."""
@@ -152,10 +152,6 @@ def mujoco_evaluate(
     (default: the objective's horizon at ``setup.dt``).  Torques come from the objective's own
     policy evaluated in the precision JAX is set to.
     """
-    config = ObjectiveConfig() if config is None else config
     setup = MujocoSetup() if setup is None else setup
-    terrain = as_terrain(terrain)
-    copies = int(np.prod(np.shape(params)[:-1], dtype=int)) if np.ndim(params) > 1 else 1
-    engine = MujocoEngine(spec, terrain, friction, setup, copies)
-    return witness_evaluate(engine, params, spec=spec, layout=layout, terrain=terrain, friction=friction,
-                            config=config, n_steps=n_steps)
+    return witness_evaluate(lambda ground, copies: MujocoEngine(spec, ground, friction, setup, copies), params, spec=spec,
+                            layout=layout, terrain=terrain, friction=friction, config=config, n_steps=n_steps)

@@ -34,7 +34,7 @@ from ..model.terrain import Plane, Terrain
 from ..physics.kinematics import Kinematics
 from ..physics.params import Params
 from ..task.objective import ObjectiveConfig, Outcome
-from .loop import Engine, as_terrain, quat_matrix, witness_evaluate
+from .loop import Engine, quat_matrix, witness_evaluate
 
 SOURCE = pathlib.Path(__file__).with_name("ode_world.cc")
 
@@ -193,10 +193,6 @@ def ode_evaluate(
 ) -> Outcome:
     """Score controllers ``params`` (B, P) (or one, (P,)) in ODE; numpy :class:`Outcome` fields of
     shape (B,) (or scalars).  As :func:`snakejax.witness.mujoco.mujoco_evaluate`, on a plane."""
-    config = ObjectiveConfig() if config is None else config
     setup = OdeSetup() if setup is None else setup
-    terrain = as_terrain(terrain)
-    copies = int(np.prod(np.shape(params)[:-1], dtype=int)) if np.ndim(params) > 1 else 1
-    engine = OdeEngine(spec, terrain, friction, setup, copies)
-    return witness_evaluate(engine, params, spec=spec, layout=layout, terrain=terrain, friction=friction,
-                            config=config, n_steps=n_steps)
+    return witness_evaluate(lambda ground, copies: OdeEngine(spec, ground, friction, setup, copies), params, spec=spec,
+                            layout=layout, terrain=terrain, friction=friction, config=config, n_steps=n_steps)
