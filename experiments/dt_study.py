@@ -7,8 +7,8 @@ sine, each muscle lagging the one before by ``2π/3``), the shipped muscle gaits
 ``docs/controllers/default_seed0.json`` and ``robust_seed1.json`` and the shipped trained
 travelling waves ``wave_flat_seed1.json`` and ``slope02_wave_seed1.json`` — the scored rollout
 (:func:`snakejax.task.evaluate.evaluate_trajectory`: the evaluation's own step loop, the
-original's objective) is recorded at every step and read every 10 ms at dt = 2 ms (the default
-until session 9), 1 ms, 0.5 ms (``snakejax.DEFAULT_DT``, chosen by this study), 0.25 ms and
+original's objective) is recorded at every step and read every 10 ms at dt = 2 ms (the
+earlier default), 1 ms, 0.5 ms (``snakejax.DEFAULT_DT``, chosen by this study), 0.25 ms and
 0.125 ms, and each centre-of-mass path ``p(t) = com(t) − com(0)`` (3D,
 :func:`snakejax.center_of_mass`) is compared over the first 1 s and the first 3 s (both inside
 the first march) with the dt = 0.25 ms path (``comparison = "dt_vs_quarter_ms"``, the issue's

@@ -47,7 +47,7 @@ DEFAULT_DT = 5e-4
 
 Chosen by ``experiments/dt_study.py``: at 0.5 ms the 1-s centre-of-mass path of every gait
 studied (``lee2009``, a travelling wave, trained muscle and wave gaits) lies within 5 % of the
-dt = 0.25 ms path; at 2 ms (the default until session 9, stable by
+dt = 0.25 ms path; at 2 ms (the earlier default, stable by
 ``experiments/contact_study.py``) only one of four did, at 1 ms three.  Runs and controller
 scores measured at 2 ms say so where they are quoted."""
 
