@@ -150,6 +150,7 @@ def kernel_rollout(batch, dtype, n_steps, dt, threads, mode="forward"):
     once per thread, whatever the batch."""
     from snakejax.kernel import build
     from snakejax.task import gradients
+    from snakejax.task import evaluate as ev
 
     layout = sj.ControllerLayout()
     config = sj.ObjectiveConfig()
@@ -166,7 +167,7 @@ def kernel_rollout(batch, dtype, n_steps, dt, threads, mode="forward"):
         runs = -(-n_steps // k)
         work = runs * k
     build_s = time.perf_counter() - t0
-    args = [thetas, np.zeros(batch, np.uint32)]
+    args = ev.kernel_lanes(thetas, thetas.dtype)
     shared = [np.asarray(x) for x in pair.shared]
     if mode == "reverse":  # exact: the kernel's own list of per-thread buffers
         full = -(-sj.horizon_steps(config, dt) // k)

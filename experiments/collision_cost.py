@@ -50,7 +50,7 @@ def kernel_row(spec, layout, thetas, n_steps, dt, threads, workload, body):
     kern = ev.kernel_evaluator(spec, layout, sj.ObjectiveConfig(), f.name, avals)
     build_s = time.perf_counter() - t0
     B = thetas.shape[0]
-    args = [np.asarray(thetas, np.float32), np.zeros(B, np.uint32)]
+    args = ev.kernel_lanes(thetas, np.float32)
     shared = [np.asarray(x) for x in leaves] + [np.asarray(dt, np.float32)]
     _, wall, cpu = common.time_kernel(kern, args, shared, n_steps, threads)
     return dict(engine="kernel", workload=workload, body=body, threads=threads, batch=B, n_steps=n_steps,

@@ -39,7 +39,7 @@ def measure(batch: int) -> dict:
     avals, leaves = ev._ground_avals(sj.Plane(0.0), sj.ContactParams(), jnp.dtype("float32"))
     kern = ev.kernel_evaluator(spec, lay, cfg, "float32", avals)
     th = np.asarray(lay.sample(jax.random.PRNGKey(0), (batch,)), np.float32)
-    lanes = [th, np.zeros(batch, np.uint32)]
+    lanes = ev.kernel_lanes(th, np.float32)
     shared = [np.asarray(x) for x in leaves] + [np.float32(sj.DEFAULT_DT)]
     n = sj.horizon_steps(cfg, sj.DEFAULT_DT)
     out, wall, cpu = common.time_kernel(kern, lanes, shared, n, threads=1)

@@ -183,7 +183,7 @@ def test_lanes_are_independent_of_batch_position_size_and_threads():
     part = ev.evaluate(th[5:18], n_steps=300, dtype="float32", engine="kernel")
     kern, shared = ev._kernel_for("kernel", sj.WormSpec(), LAYOUT, sj.ObjectiveConfig(), jnp.dtype("float32"),
                                   sj.Plane(0.0), sj.ContactParams())
-    args = [np.asarray(th, np.float32), np.zeros(len(th), np.uint32)]
+    args = ev.kernel_lanes(th, np.float32)
     shared = [np.asarray(x) for x in shared] + [np.float32(sj.DEFAULT_DT)]
     one = kern.numpy(args, shared, 300, threads=1)
     three = kern.numpy(args, shared, 300, threads=3)

@@ -15,6 +15,7 @@ from jaxtyping import Array, Float
 
 from .spec import WormSpec
 from .terrain import Plane, Terrain
+from .variation import ModelVariation
 
 FRICTION_MODELS = ("anchor", "velocity")
 
@@ -152,6 +153,7 @@ class System(eqx.Module):
     terrain: Terrain
     blowup_speed: Float[Array, ""]
     self_contact: SelfContact | None = None  # None: segments pass through each other
+    variation: ModelVariation | None = None  # None: the model itself (:mod:`.variation`)
 
     @property
     def dtype(self):
@@ -166,6 +168,7 @@ def make_system(
     blowup_speed: float = 200.0,
     dtype=None,
     self_contact: SelfContact | None = None,
+    variation: ModelVariation | None = None,
 ) -> System:
     """Build the traced model for ``spec``.
 
@@ -179,6 +182,8 @@ def make_system(
         dtype: float dtype of every leaf (default: JAX's default float).
         self_contact: the segment–segment contact law (default :class:`SelfContact` when
             ``spec.self_collision``; ignored, and no self-contact, when it is off).
+        variation: factors on stiffness, damping, friction, mass and torque, scalars or one
+            per candidate (:class:`~snakejax.model.variation.ModelVariation`; default: none).
     """
     spec = WormSpec() if spec is None else spec
     contact = ContactParams() if contact is None else contact
@@ -215,6 +220,7 @@ def make_system(
         blowup_speed=cast(blowup_speed),
         self_contact=(jax_tree_cast(SelfContact() if self_contact is None else self_contact, f)
                       if spec.self_collision and nb > 2 else None),
+        variation=None if variation is None else jax_tree_cast(variation, f),
     )
 
 

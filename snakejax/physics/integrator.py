@@ -31,7 +31,7 @@ METHODS = ("semi_implicit", "rk4")
 def accelerations(prm: Params, state: State, kin: Kinematics, tau):
     """``(a0, qdd, new_anchor, depth)`` of ``state`` under applied hinge torques ``tau`` (nj, *batch)."""
     f_ext, new_anchor, depth = contact_wrenches(prm, kin, state.anchor)
-    tau_total = tau + passive_torques(prm, state.q, state.qd)
+    tau_total = al.mul(prm.actuator, tau) + passive_torques(prm, state.q, state.qd)
     a0, qdd = articulated_body(prm, kin, al.rows(state.qd), al.rows(tau_total), f_ext)
     return a0, qdd, new_anchor, depth
 

@@ -87,7 +87,7 @@ def point_velocities(prm: Params, kin: Kinematics, d=None):
 
 def forward_kinematics(system: System, state: State) -> Kinematics:
     """:class:`Kinematics` of ``state`` (any batch shape)."""
-    return Kinematics(Params(system, len(state.batch_shape)), state)
+    return Kinematics(Params(system, len(state.batch_shape), vary=False), state)
 
 
 def initial_state(
@@ -153,7 +153,7 @@ def initial_state(
             ) from None
         state = State(**{**_fields(state), name: arr})
     kin = forward_kinematics(system, state)
-    pts = point_positions(Params(system, len(batch_shape)), kin)
+    pts = point_positions(Params(system, len(batch_shape), vary=False), kin)
     if not isinstance(terrain, Plane):
         # Lift the worm along the base normal until no contact point is below the relief.
         gap = al.lead_reduce(jnp.maximum, terrain.height(pts[0], pts[1]) - pts[2], (0, 1))

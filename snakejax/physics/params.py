@@ -35,10 +35,13 @@ class Params:
     joint axes and hinge points; ``joint_damping`` / ``joint_lower`` / ``joint_upper``
     arrays (nj, 1, …) broadcasting against (nj, *batch); contact constants ``k, c, mu, kt,
     ct, eps``; ``gravity`` (3); ``muscle_map`` (nj, nm); ``blowup_speed``; ``side`` (the
-    cube side), ``stop_law``; ``self_contact`` ``(k, c, mu, eps)`` or ``None`` (off).
+    cube side), ``stop_law``; ``self_contact`` ``(k, c, mu, eps)`` or ``None`` (off);
+    ``actuator`` the gain on applied hinge torques.  A system's
+    :class:`~snakejax.model.variation.ModelVariation` is applied here, to these constants
+    (``vary=False``: not, for geometry alone, which no force constant enters).
     """
 
-    def __init__(self, system: System, batch_ndim: int):
+    def __init__(self, system: System, batch_ndim: int, vary: bool = True):
         spec = system.spec
         f = system.dtype
         self.system = system
@@ -78,6 +81,28 @@ class Params:
         self.self_contact = None if sc is None else tuple(
             _leaf(x) for x in (sc.stiffness, sc.damping, sc.friction, sc.velocity_eps))
         self.muscle_map = _leaf(system.muscle_map)
+        self.actuator = 1.0  # gain on the applied hinge torques
+        if vary and system.variation is not None:
+            self._vary(system.variation)
+
+    def _vary(self, v):
+        """Apply a :class:`~snakejax.model.variation.ModelVariation`: the ground's springs,
+        dampers and friction scaled; the mass as its equivalent, every force but gravity over
+        the mass factor (:mod:`snakejax.model.variation`)."""
+        nd = max(jnp.ndim(getattr(v, name)) for name in ("stiffness", "damping", "friction", "mass", "torque"))
+        if nd > self.batch_ndim:
+            raise ValueError(f"the model variation has {nd} batch axes, the state {self.batch_ndim}")
+        per = 1.0 / v.mass
+        stiff, damp = al.mul(v.stiffness, per), al.mul(v.damping, per)
+        self.k, self.kt = al.mul(self.k, stiff), al.mul(self.kt, stiff)
+        self.c, self.ct = al.mul(self.c, damp), al.mul(self.ct, damp)
+        self.mu = al.mul(self.mu, v.friction)
+        self.limit_k, self.limit_c = al.mul(self.limit_k, per), al.mul(self.limit_c, per)
+        self.joint_damping = self.joint_damping * per
+        if self.self_contact is not None:
+            k, c, mu, eps = self.self_contact
+            self.self_contact = (al.mul(k, per), al.mul(c, per), mu, eps)
+        self.actuator = al.mul(v.torque, per)
 
     def col(self, x, lead: int = 0):
         """A per-row array ``x`` (n,) shaped (1,)*lead + (n,) + (1,)*batch_ndim, to broadcast

@@ -33,6 +33,7 @@ from ..control.controller import ControllerLayout
 from ..model.spec import WormSpec
 from ..model.system import ContactParams, System, jax_tree_cast, make_system
 from ..model.terrain import Plane, Terrain
+from ..model.variation import VARIATION_FIELDS, ModelVariation, check_factors
 from ..physics import algebra as al
 from ..physics.simulate import DEFAULT_DT
 from .objective import ObjectiveConfig, Outcome, horizon_steps, rollout
@@ -75,25 +76,30 @@ def _spec_system(spec: WormSpec, dtype: str) -> System:
         return make_system(spec, dtype=dtype)
 
 
-def ground_system(spec: WormSpec, contact: ContactParams, terrain, dtype) -> System:
+def ground_system(spec: WormSpec, contact: ContactParams, terrain, dtype, factors=None) -> System:
     """The :class:`System` of ``spec`` on ``terrain`` (a :class:`Terrain`, or a slope ratio for
     a :class:`Plane`) with ``contact``.
 
     The worm's own leaves (masses, inertias, hinge points, muscle map) stay concrete even
     inside ``jit``, so :class:`~snakejax.physics.params.Params` folds them into the step;
-    only the ground (``contact``, the terrain's leaves) is traced, so changing it does not
-    recompile.
+    only the ground (``contact``, the terrain's leaves) and the model ``factors`` (``(*batch,
+    5)``, :class:`~snakejax.model.variation.ModelVariation` order; None: the model itself) are
+    traced, so changing them does not recompile.
     """
     base = _spec_system(spec, jnp.dtype(dtype).name)
     terrain = terrain if isinstance(terrain, Terrain) else Plane(terrain)
     ground = jax_tree_cast((contact, terrain), base.dtype)
-    return eqx.tree_at(lambda s: (s.contact, s.terrain), base, ground)
+    system = eqx.tree_at(lambda s: (s.contact, s.terrain), base, ground)
+    if factors is None:
+        return system
+    variation = ModelVariation(*(jnp.asarray(factors[..., i], base.dtype) for i in range(len(VARIATION_FIELDS))))
+    return eqx.tree_at(lambda s: s.variation, system, variation, is_leaf=lambda x: x is None)
 
 
 def _chunk_fn(spec, layout, config, n_steps, dtype, record_every=None):
-    def batch(thetas, seeds, terrain, contact, dt):
+    def batch(thetas, seeds, factors, terrain, contact, dt):
         # A seeded terrain (Bumps) gets one field per lane; others ignore the seeds.
-        system = ground_system(spec, contact, terrain.reseeded(seeds) if terrain.seeded else terrain, dtype)
+        system = ground_system(spec, contact, terrain.reseeded(seeds) if terrain.seeded else terrain, dtype, factors)
         return rollout(system, thetas, dt, n_steps, layout=layout, config=config, record_every=record_every)
 
     return batch
@@ -110,7 +116,7 @@ def _jit_sharded(fn, fast_math):
         mesh = Mesh(np.asarray(devices), ("batch",))
         rep = NamedSharding(mesh, PartitionSpec())
         shardings = (NamedSharding(mesh, PartitionSpec("batch", None)), NamedSharding(mesh, PartitionSpec("batch")),
-                     rep, rep, rep)
+                     NamedSharding(mesh, PartitionSpec("batch", None)), rep, rep, rep)
         return al.jit(fn, fast_math=fast_math, in_shardings=shardings)
     return al.jit(fn, fast_math=fast_math)
 
@@ -131,8 +137,9 @@ def compiled_evaluator(
     :data:`~snakejax.physics.algebra.FAST_MATH_LANES` per device.
 
     Returns:
-        ``fn(thetas (C, P), seeds (C,) uint32, terrain, contact, dt) -> Outcome`` with (C,)
-        leaves (``seeds`` pick each lane's field of a seeded terrain; others ignore them).
+        ``fn(thetas (C, P), seeds (C,) uint32, factors (C, 5) or None, terrain, contact, dt)
+        -> Outcome`` with (C,) leaves (``seeds`` pick each lane's field of a seeded terrain;
+        others ignore them; ``factors`` are each lane's model variation, None the model itself).
     """
     return _jit_sharded(_chunk_fn(spec, layout, config, n_steps, dtype), fast_math)
 
@@ -176,21 +183,22 @@ def kernel_evaluator(spec: WormSpec, layout: ControllerLayout, config: Objective
 
 def _make_ground_kernel(fn, spec, layout, f, ground_avals):
     """The kernel of ``fn(system, theta, dt)`` for one candidate on the ground ``ground_avals``
-    (:func:`kernel_evaluator`): lane inputs theta (P,) and the field seed, shared inputs the
+    (:func:`kernel_evaluator`): lane inputs theta (P,), the field seed and the model
+    variation's factors (5,) (ones: the model itself, the same bits), shared inputs the
     terrain's and contact's leaves and dt."""
     from ..kernel import rollout as kr
 
     ttree, ctree, avals = ground_avals
     nt = ttree.num_leaves
 
-    def one(theta, seed, *shared):
+    def one(theta, seed, factors, *shared):
         terrain = jax.tree_util.tree_unflatten(ttree, shared[:nt])
         contact = jax.tree_util.tree_unflatten(ctree, shared[nt:-1])
         if terrain.seeded:
             terrain = terrain.reseeded(seed)
-        return fn(ground_system(spec, contact, terrain, f), theta, shared[-1])
+        return fn(ground_system(spec, contact, terrain, f, factors), theta, shared[-1])
 
-    lane = [jnp.zeros(layout.n_params, f), jnp.zeros((), jnp.uint32)]
+    lane = [jnp.zeros(layout.n_params, f), jnp.zeros((), jnp.uint32), jnp.ones(len(VARIATION_FIELDS), f)]
     shared = [jnp.zeros(shape, d) for shape, d in avals] + [jnp.zeros((), f)]
     return kr.make_kernel(one, lane, shared, f)
 
@@ -356,6 +364,7 @@ def evaluate(
     chunk_size: int | None = None,
     validate: bool = True,
     engine: str = "auto",
+    variation=None,
 ) -> Outcome:
     """Score a batch of flat controller vectors.
 
@@ -384,6 +393,11 @@ def evaluate(
             kernel runs all B candidates in one call (``chunk_size`` is then unused); each
             engine's bits depend neither on B nor on a candidate's position, but the two
             engines round differently, so a chaotic score differs between them.
+        variation: each candidate's model variation, factors (B, 5) or one row (5,) for all
+            (:class:`~snakejax.model.variation.ModelVariation`: ground stiffness, damping,
+            friction, segment mass, torque; a :class:`ModelVariation` of (B,) or ()
+            leaves works too); default: the model itself.  Runtime inputs of the kernel and
+            the JAX engine alike: any values, no recompilation.
 
     Returns:
         :class:`~snakejax.task.objective.Outcome` with (B,) leaves ((), for a single vector;
@@ -408,12 +422,16 @@ def evaluate(
         raise ValueError("params holds no candidates")
     K = int(terrains)
     seeds = _lane_seeds(terrain, n_cand, K)
+    factors = None if variation is None else check_factors(variation, n_cand)
     theta = np.repeat(theta, K, axis=0) if K > 1 else theta
+    if factors is not None and K > 1:
+        factors = np.repeat(factors, K, axis=0)
     B = theta.shape[0]
     kern = _kernel_for(engine, spec, layout, config, f, terrain, contact)
     if kern is not None:
         kernel, shared = kern
-        out = kernel.ffi([jnp.asarray(theta, f), jnp.asarray(seeds)], shared + [jnp.asarray(dt, f)], int(n_steps))
+        lanes = kernel_lanes(theta, f, seeds, factors, xp=jnp)
+        out = kernel.ffi(lanes, shared + [jnp.asarray(dt, f)], int(n_steps))
         if K > 1:
             out = jax.tree_util.tree_map(lambda x: jnp.reshape(x, (n_cand, K)), out)
         return jax.tree_util.tree_map(lambda x: x[0], out) if single else out
@@ -422,14 +440,29 @@ def evaluate(
     if pad:
         theta = np.concatenate([theta, np.repeat(theta[-1:], pad, axis=0)])
         seeds = np.concatenate([seeds, np.repeat(seeds[-1:], pad)])
+        if factors is not None:
+            factors = np.concatenate([factors, np.repeat(factors[-1:], pad, axis=0)])
     thetas, seeds = jnp.asarray(theta, f), jnp.asarray(seeds)
+    factors = None if factors is None else jnp.asarray(factors, f)
     dt_a = jnp.asarray(dt, f)
-    parts = [fn(thetas[i : i + chunk_size], seeds[i : i + chunk_size], terrain, contact, dt_a)
+    parts = [fn(thetas[i : i + chunk_size], seeds[i : i + chunk_size],
+                None if factors is None else factors[i : i + chunk_size], terrain, contact, dt_a)
              for i in range(0, thetas.shape[0], chunk_size)]
     out = jax.tree_util.tree_map(lambda *xs: jnp.concatenate(xs)[:B], *parts)
     if K > 1:
         out = jax.tree_util.tree_map(lambda x: jnp.reshape(x, (n_cand, K)), out)
     return jax.tree_util.tree_map(lambda x: x[0], out) if single else out
+
+
+def kernel_lanes(thetas, dtype, seeds=None, factors=None, xp=np) -> list:
+    """The kernel's lane inputs for controllers ``thetas`` (n, P): the controllers, each lane's
+    field seed (n,) uint32 (default zeros) and model factors (n, 5) (default ones: the model
+    itself), as ``xp`` arrays (numpy for :meth:`~snakejax.kernel.rollout.Kernel.numpy`,
+    ``jax.numpy`` for ``ffi``)."""
+    n = int(np.shape(thetas)[0])
+    seeds = np.zeros(n, np.uint32) if seeds is None else seeds
+    factors = np.ones((n, len(VARIATION_FIELDS))) if factors is None else factors
+    return [xp.asarray(thetas, dtype), xp.asarray(seeds, np.uint32), xp.asarray(factors, dtype)]
 
 
 def _physical(layout, params) -> np.ndarray:
@@ -485,6 +518,7 @@ def evaluate_trajectory(
     n_steps: int | None = None,
     chunk_size: int | None = None,
     engine: str = "auto",
+    variation=None,
 ):
     """Score one controller exactly as :func:`evaluate` does and return its recorded motion.
 
@@ -492,7 +526,7 @@ def evaluate_trajectory(
     else entirely; this runs the chunk :func:`evaluate` would (copies of ``params``) through
     the same step loop, recording a frame every ``frame_dt`` seconds, so the pictures show
     the motion that was scored.  Arguments as :func:`evaluate` (a seeded ``terrain`` uses
-    its one scalar seed); with the kernel engine the recording kernel runs the same
+    its one scalar seed; ``variation`` is one row of factors (5,)); with the kernel engine the recording kernel runs the same
     generated step code as the scoring kernel, so the outcome is bit-identical to
     :func:`evaluate`'s.
 
@@ -508,28 +542,33 @@ def evaluate_trajectory(
     theta = layout.validate(params)
     if theta.ndim != 1:
         raise ValueError(f"evaluate_trajectory takes one parameter vector, got shape {theta.shape}")
+    factors = None if variation is None else check_factors(variation, 1)
     k = max(1, int(round(frame_dt / dt)))
     n_steps = -(-int(n_steps) // k) * k
     kern = _kernel_for(engine, spec, layout, config, f, terrain, contact, record_every=k)
     if kern is not None:
         kernel, shared = kern
-        seeds1 = jnp.asarray(_lane_seeds(terrain, 1))
-        outcome, recorded = kernel.ffi([jnp.asarray(theta[None], f), seeds1], shared + [jnp.asarray(dt, f)],
-                                       n_steps // k)
+        lanes = kernel_lanes(theta[None], f, _lane_seeds(terrain, 1), factors, xp=jnp)
+        seeds1 = lanes[1]
+        outcome, recorded = kernel.ffi(lanes, shared + [jnp.asarray(dt, f)], n_steps // k)
         outcome, recorded = jax.tree_util.tree_map(lambda x: x[0], (outcome, recorded))
-        system = ground_system(spec, contact, terrain.reseeded(seeds1[0]) if terrain.seeded else terrain, f)
+        system = ground_system(spec, contact, terrain.reseeded(seeds1[0]) if terrain.seeded else terrain, f,
+                               None if factors is None else jnp.asarray(factors[0], f))
         return system, outcome, _frames(system, recorded)
     thetas = jnp.asarray(np.repeat(theta[None], chunk_size, axis=0), f)
     seeds = jnp.asarray(_lane_seeds(terrain, 1)[np.zeros(chunk_size, int)])
+    lane_factors = None if factors is None else jnp.asarray(np.repeat(factors, chunk_size, axis=0), f)
     dt_a = jnp.asarray(dt, f)
     run = _chunk_fn(spec, layout, config, n_steps, f.name, record_every=k)
 
-    def lane0(ths, seeds, terrain, contact, dt_a):
-        outcome, rec = run(ths, seeds, terrain, contact, dt_a)
+    def lane0(ths, seeds, factors, terrain, contact, dt_a):
+        outcome, rec = run(ths, seeds, factors, terrain, contact, dt_a)
         return jax.tree_util.tree_map(lambda x: x[..., 0], (outcome, rec))
 
-    outcome, recorded = _jit_sharded(lane0, _fast_math(chunk_size, terrain))(thetas, seeds, terrain, contact, dt_a)
-    system = ground_system(spec, contact, terrain.reseeded(seeds[0]) if terrain.seeded else terrain, f)
+    outcome, recorded = _jit_sharded(lane0, _fast_math(chunk_size, terrain))(thetas, seeds, lane_factors, terrain,
+                                                                              contact, dt_a)
+    system = ground_system(spec, contact, terrain.reseeded(seeds[0]) if terrain.seeded else terrain, f,
+                           None if factors is None else jnp.asarray(factors[0], f))
     return system, outcome, _frames(system, recorded)
 
 

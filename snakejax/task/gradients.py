@@ -247,12 +247,12 @@ class KernelPair:
     dtype: object
 
     def _lanes(self, thetas, xp):
-        from .evaluate import _lane_seeds
+        from .evaluate import _lane_seeds, kernel_lanes
 
         thetas = xp.asarray(thetas, self.dtype)
         if thetas.ndim != 2 or thetas.shape[1] != self.n_params:
             raise ValueError(f"thetas must have shape (B, {self.n_params}), got {thetas.shape}")
-        return [thetas, xp.asarray(_lane_seeds(self.seed_of, thetas.shape[0]))]
+        return kernel_lanes(thetas, self.dtype, _lane_seeds(self.seed_of, thetas.shape[0]), xp=xp)
 
     def value(self, thetas, *, ffi: bool = False):
         if ffi:
