@@ -5,8 +5,9 @@ elementwise per candidate.  Read top-down, one stage a module:
 
 * :mod:`snakejax.model` — the static :class:`WormSpec`, the traced :class:`System`
   (:func:`make_system`, :class:`ContactParams`), terrains (:class:`Terrain`: :class:`Plane`,
-  seeded :class:`Bumps`, :class:`HeightField`), the batch-last :class:`State`, and the MJCF
-  export for MuJoCo.
+  seeded :class:`Bumps`, :class:`HeightField`), model variations (:class:`ModelVariation`
+  factors per candidate, drawn from :class:`ModelRanges`), the batch-last :class:`State`, and
+  the MJCF export for MuJoCo.
 * :mod:`snakejax.physics` — the engine: trace-time ``algebra`` (folding scalar ops, barriers,
   the fast-math compile) → ``params`` (the model read at trace time) → ``kinematics`` →
   ``contact`` → ``dynamics`` (articulated-body algorithm) → ``integrator`` (semi-implicit
@@ -66,6 +67,9 @@ _EXPORTS: dict[str, tuple[str, str | None]] = {
     "Plane": ("model.terrain", "Plane"),
     "Terrain": ("model.terrain", "Terrain"),
     "make_terrain": ("model.terrain", "make_terrain"),
+    "ModelRanges": ("model.variation", "ModelRanges"),
+    "ModelVariation": ("model.variation", "ModelVariation"),
+    "SHIPPED_RANGES": ("model.variation", "SHIPPED_RANGES"),
     "algebra": ("physics.algebra", None),
     "Kinematics": ("physics.kinematics", "Kinematics"),
     "forward_kinematics": ("physics.kinematics", "forward_kinematics"),
@@ -111,6 +115,7 @@ if TYPE_CHECKING:  # the names, for type checkers and editors
     from .model.state import State, broadcast_state, check_state
     from .model.system import ContactParams, SelfContact, System, make_system
     from .model.terrain import Bumps, HeightField, Plane, Terrain, make_terrain
+    from .model.variation import SHIPPED_RANGES, ModelRanges, ModelVariation
     from .physics import algebra
     from .physics.kinematics import Kinematics, forward_kinematics, initial_state
     from .physics.quantities import center_of_mass, kinetic_energy, momentum, potential_energy, total_energy

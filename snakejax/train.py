@@ -56,6 +56,7 @@ from .control.gait import GaitConfig
 from .model.spec import BODIES, WormSpec, yaw_joints_of
 from .model.system import ContactParams
 from .model.terrain import BUMP_DENSITY, BUMP_HEIGHT, BUMP_WIDTH, make_terrain
+from .model.variation import ModelRanges
 from .search import anneal
 from .task import distributed
 from .task.evaluate import DEFAULT_DT
@@ -185,10 +186,9 @@ class TrainConfig:
     steer: bool = False
     heading_deg: float = 0.0
     heading_penalty: float = 0.0
-    model_variants: bool = False
     init: tuple[float, ...] = ()
     body: str = "permeable"
-    soft_contact: float = 1.0
+    model_ranges: str = "none"
 
     def __post_init__(self):
         # numpy / JAX scalars become the Python numbers config.json holds
@@ -238,9 +238,7 @@ class TrainConfig:
             self.terrain_for(slope)  # range checks of the terrain options
         if self.terrains > 1 and self.terrain != "bumps":
             raise ValueError(f"terrains={self.terrains} needs terrain 'bumps' (a plane has one field)")
-        if not (math.isfinite(self.soft_contact) and 0.0 < self.soft_contact <= 1.0):
-            raise ValueError(f"soft_contact must be in (0, 1] (a fraction of the default contact stiffness), "
-                             f"got {self.soft_contact}")
+        object.__setattr__(self, "model_ranges", self.ranges().text())  # canonical text, checked
         if self.body not in BODIES:
             raise ValueError(f"body must be one of {list(BODIES)}, got {self.body!r}")
         if self.body == "solid" and self.dt > 1e-3:
@@ -269,32 +267,19 @@ class TrainConfig:
                                  f"{self.joints!r}{' with steering' if self.steer else ''} has {layout.n_params}")
             anneal.check_start(np.asarray(self.init), *layout.bounds())
 
-    def models(self) -> tuple[tuple[float, ContactParams], ...]:
-        """The (dt, ground contact) models every copy is scored with, combined by ``aggregate``
-        like the slopes: the model itself; with ``model_variants`` also half the step and twice
-        the stiffness (a gait cannot profit from the discretisation or the contact spring); with
-        ``soft_contact`` s < 1 also the ground at √s and s of the default stiffness, the damping
-        scaled by the square root of the same fraction (the same damping ratio): gaits that hold
-        on softer ground, as MuJoCo's default contact is."""
-        default = ContactParams()
-        k, c = float(default.stiffness), float(default.damping)
-
-        def ground(stiffness, damping=c):
-            return ContactParams(stiffness=stiffness, damping=damping, friction=self.friction)
-
-        out = [(self.dt, ground(k))]
-        if self.model_variants:
-            out += [(self.dt / 2, ground(k)), (self.dt, ground(2 * k))]
-        if self.soft_contact < 1.0:
-            out += [(self.dt, ground(k * f, c * math.sqrt(f))) for f in (math.sqrt(self.soft_contact), self.soft_contact)]
-        return tuple(out)
+    def ranges(self) -> ModelRanges:
+        """The model variations every copy is drawn from (:class:`~snakejax.model.variation.ModelRanges`
+        of ``model_ranges``: ``"none"``, ``"shipped"`` or ``"name=lo:hi,…"``)."""
+        try:
+            return ModelRanges.parse(self.model_ranges)
+        except ValueError as e:
+            raise ValueError(f"model_ranges: {e}") from None
 
     def physics_record(self, spec: WormSpec | None = None) -> dict:
         """The physics the run trains under (:func:`snakejax.control.files.physics_record`)."""
         spec = self.worm_spec() if spec is None else spec
-        models = [dict(dt=dt, stiffness=float(c.stiffness), damping=float(c.damping)) for dt, c in self.models()]
         return physics_record(spec, ContactParams(friction=self.friction), self.dt, self.dtype,
-                              models=models if len(models) > 1 else None)
+                              model_ranges=self.model_ranges)
 
     def task_record(self) -> dict:
         """The task the run trains for (:func:`snakejax.control.files.task_record`); several
@@ -395,6 +380,11 @@ class TrainConfig:
         """The config of a ``config.json`` object (lists become tuples; fields added since the
         run was written take the values those runs had)."""
         known = {f.name for f in dataclasses.fields(cls)}
+        if isinstance(d, dict):
+            d = dict(d)
+            for k, (off, why) in _RETIRED_FIELDS.items():
+                if k in d and d.pop(k) != off:
+                    raise ValueError(f"{where}: {k} is no longer an option: {why}")
         if not isinstance(d, dict) or set(d) - known:
             unknown = sorted(set(d) - known) if isinstance(d, dict) else []
             raise ValueError(f"{where}: not a snakejax TrainConfig (unknown fields {unknown})")
@@ -417,14 +407,22 @@ class TrainConfig:
 _LATER_FIELDS = {
     **{f.name: f.default for f in dataclasses.fields(TrainConfig)
        if f.name in ("terrain", "bump_height", "bump_width", "bump_density", "terrains", "terrain_seed",
-                     "joints", "steer", "heading_deg", "heading_penalty", "sigma0", "family", "model_variants",
-                     "init")},
+                     "joints", "steer", "heading_deg", "heading_penalty", "sigma0", "family", "init",
+                     "model_ranges")},
     "common_nudges": False,  # runs before it nudged every candidate independently
     "body": "permeable",  # runs before it trained the permeable worm
-    "soft_contact": 1.0,
 }
 """Fields added after run folders were first written → the value those runs had (``config.json``
 without the field loads with it, and the digest leaves it out at that value)."""
+
+_RETIRED_FIELDS = {
+    "model_variants": (False, "scoring every copy also at dt/2 and twice the contact stiffness is replaced by "
+                              "model_ranges (e.g. 'stiffness=1:2')"),
+    "soft_contact": (1.0, "scoring every copy also on softer ground is replaced by model_ranges "
+                          "(e.g. 'stiffness=0.04:1')"),
+}
+"""Fields older run folders may hold → (the value that means "off", what replaced them): a
+``config.json`` holding the off value loads; another value is refused, naming the replacement."""
 
 
 class Trainer:
@@ -436,7 +434,7 @@ class Trainer:
         self.layout = config.layout(self.spec)
         self.objective = config.objective()
         self.n_steps = horizon_steps(self.objective, config.dt)
-        self.model_steps = tuple(horizon_steps(self.objective, dt) for dt, _ in config.models())
+        self.model_ranges = config.ranges()
         lo, hi = self.layout.bounds()
         f = jnp.dtype(config.dtype)
         self.strategy = anneal.make_strategy(config.strategy, jnp.asarray(lo, f), jnp.asarray(hi, f),
@@ -452,8 +450,8 @@ class Trainer:
 
     @property
     def steps_per_candidate(self) -> int:
-        """Simulated steps spent on one candidate: horizons of the models × replicas × slopes × terrains."""
-        return sum(self.model_steps) * self.config.replicas * len(self.config.slopes) * self.config.terrains
+        """Simulated steps spent on one candidate: horizon × replicas × slopes × terrains."""
+        return self.n_steps * self.config.replicas * len(self.config.slopes) * self.config.terrains
 
     def init_state(self) -> anneal.AnnealState:
         return self.strategy.init(anneal.init_key(self.key), self.acfg)
@@ -473,7 +471,9 @@ class Trainer:
         from (seed, iteration), so resumes repeat them; with ``common_nudges`` the same R − 1
         nudges for every candidate, so candidates are compared on common noise): an estimate
         of the *expected* speed under the rollouts' chaos, which one chaotic rollout overstates
-        for the lucky candidates a search selects.  ``se`` is that mean's standard error
+        for the lucky candidates a search selects.  With ``model_ranges`` every copy (the
+        first too) also runs its own model variation drawn from them (common to all candidates
+        with ``common_nudges``, like the nudges).  ``se`` is that mean's standard error
         (std over the copies / √R; NaN for R = 1).  With ``terrains = K > 1`` (bumps) every
         copy is scored on K seeded fields and averaged (domain randomisation), valid only if
         valid on all.
@@ -484,7 +484,13 @@ class Trainer:
             rng = np.random.default_rng([self.config.seed, int(iteration), 0x5EED])
             shape = (R - 1, 1 if self.config.common_nudges else K, theta.shape[1])
             theta = np.concatenate([theta, self.nudged(theta, rng.standard_normal(shape)).reshape(-1, theta.shape[1])])
-        agg, ok = self.score_copies(theta)
+        factors = None
+        if not self.model_ranges.is_nominal:  # a stream of its own: nudges stay what they were
+            rng = np.random.default_rng([self.config.seed, int(iteration), 0x30DE1])
+            n = R if self.config.common_nudges else R * K
+            factors = self.model_ranges.draw(rng, n).reshape(R, -1, 5)
+            factors = np.broadcast_to(factors, (R, K, 5)).reshape(R * K, 5)
+        agg, ok = self.score_copies(theta, factors)
         agg, ok = agg.reshape(R, K), ok.reshape(R, K)
         se = agg.std(0, ddof=1) / math.sqrt(R) if R > 1 else np.full(K, np.nan)
         return agg.mean(0), ok.all(0), se
@@ -495,52 +501,54 @@ class Trainer:
         lo, hi = self.layout.bounds()
         return np.clip(theta[None] + self.config.replica_noise * (hi - lo) * z, lo, hi)
 
-    def score_copies(self, theta: np.ndarray):
-        """One score per row of ``theta`` (n, P): the mean over the terrains, then the models
-        (:meth:`TrainConfig.models`) and the slopes combined by ``aggregate`` (mean, or min: the
-        worst case); returns (scores (n,), valid (n,))."""
+    def score_copies(self, theta: np.ndarray, factors: np.ndarray | None = None):
+        """One score per row of ``theta`` (n, P), each run with its row of model ``factors``
+        (n, 5) (None: the model itself): the mean over the terrains, then the slopes combined
+        by ``aggregate`` (mean, or min: the worst case); returns (scores (n,), valid (n,))."""
         scores, valid = [], []
         for slope in self.config.slopes:
-            per_model, ok_model = [], []
-            for (dt, contact), n_steps in zip(self.config.models(), self.model_steps, strict=True):
-                out = distributed.shared_evaluate(  # each process of a multi-process run scores its share
-                    theta,
-                    spec=self.spec,
-                    terrain=self.config.terrain_for(slope),
-                    terrains=self.config.terrains,
-                    friction=self.config.friction,
-                    contact=contact,
-                    dt=dt,
-                    config=self.objective,
-                    layout=self.layout,
-                    dtype=self.config.dtype,
-                    n_steps=n_steps,
-                )
-                sc, ok = np.asarray(out.score, np.float64), np.asarray(out.valid)
-                if self.config.terrains > 1:  # (n, n_terrains): mean over the fields
-                    sc, ok = sc.mean(-1), ok.all(-1)
-                per_model.append(sc)
-                ok_model.append(ok)
-            scores.append(np.mean(per_model, 0) if self.config.aggregate == "mean" else np.min(per_model, 0))
-            valid.append(np.all(ok_model, 0))
+            out = distributed.shared_evaluate(  # each process of a multi-process run scores its share
+                theta,
+                spec=self.spec,
+                terrain=self.config.terrain_for(slope),
+                terrains=self.config.terrains,
+                friction=self.config.friction,
+                dt=self.config.dt,
+                config=self.objective,
+                layout=self.layout,
+                dtype=self.config.dtype,
+                n_steps=self.n_steps,
+                variation=factors,
+            )
+            sc, ok = np.asarray(out.score, np.float64), np.asarray(out.valid)
+            if self.config.terrains > 1:  # (n, n_terrains): mean over the fields
+                sc, ok = sc.mean(-1), ok.all(-1)
+            scores.append(sc)
+            valid.append(ok)
         scores, valid = np.stack(scores), np.stack(valid)  # (n_slopes, n)
         agg = scores.mean(0) if self.config.aggregate == "mean" else scores.min(0)
         return agg, valid.all(0)
 
     def rescore(self, theta: np.ndarray) -> dict:
         """The expected speed of one controller ``theta`` (P,), measured afresh: its nominal
-        score and the mean of ``config.rescore`` nudged copies drawn from a stream the search
-        never used (seed, ``0xF4E5``), so a winner selected on its training copies is not
+        score (the model itself) and the mean of ``config.rescore`` nudged copies drawn from a
+        stream the search never used (seed, ``0xF4E5``), each in a model variation of its own
+        where ``model_ranges`` are set, so a winner selected on its training copies is not
         flattered by them.  Blown-up or fallen copies count as invalid (score 0 when fallen,
         as the objective scores them; blown-up copies are left out and counted)."""
         theta = np.clip(np.asarray(theta, np.float64), *self.layout.bounds())[None]
         n = self.config.rescore
         rng = np.random.default_rng([self.config.seed, 0xF4E5])
         copies = self.nudged(theta, rng.standard_normal((n, 1, theta.shape[1]))).reshape(n, -1) if n else theta[:0]
-        sc, ok = self.score_copies(np.concatenate([theta, copies]))
+        factors = None
+        if not self.model_ranges.is_nominal:
+            draws = self.model_ranges.draw(np.random.default_rng([self.config.seed, 0xF4E5, 0x30DE1]), n)
+            factors = np.concatenate([np.ones((1, 5)), draws])
+        sc, ok = self.score_copies(np.concatenate([theta, copies]), factors)
         nominal, sc, ok = float(sc[0]), sc[1:], ok[1:]
         good = sc[ok]
-        out = dict(nominal=nominal, copies=n, valid_copies=int(ok.sum()), noise=self.config.replica_noise)
+        out = dict(nominal=nominal, copies=n, valid_copies=int(ok.sum()), noise=self.config.replica_noise,
+                   model_ranges=self.config.model_ranges)
         if good.size:
             std = float(good.std(ddof=1)) if good.size > 1 else float("nan")
             out.update(mean=float(good.mean()), std=std, se=std / math.sqrt(good.size))

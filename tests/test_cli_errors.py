@@ -74,6 +74,8 @@ def test_help_defaults_equal_their_sources():
     assert defaults.FAMILIES == FAMILIES
     from snakejax.model.spec import BODIES
     assert defaults.BODIES == tuple(BODIES)
+    from snakejax.model.variation import SHIPPED_RANGES
+    assert defaults.SHIPPED_RANGES == SHIPPED_RANGES.text()
 
 
 @pytest.mark.parametrize("command", ["train", "evaluate", "animate", "demo"])

@@ -386,40 +386,45 @@ def test_controller_families_train_to_a_file_that_scores_as_trained(tmp_path, fa
     assert float(np.asarray(score)[0]) == summary["expected"]["nominal"]
 
 
-def test_model_variants_score_the_mean_of_three_models():
-    """--model-variants: every copy scored at dt, dt/2 and with 2x contact stiffness, averaged
-    (and charged for all three horizons)."""
+def test_model_ranges_give_every_copy_its_own_model(tmp_path):
+    """``model_ranges``: every copy (the unnudged one too) runs a model drawn from the ranges,
+    common to all candidates of an iteration and repeated on a resume; no extra cost; the
+    re-score's nominal is the model itself; runs from before the option load, retired options
+    are refused naming their replacement."""
     import snakejax as sj
     from snakejax.control.controller import lee2009
     from snakejax.train import TrainConfig, Trainer
 
-    timing = dict(march_time=0.4, max_pause=0.2, n_cycles=1, replicas=1)
+    timing = dict(march_time=0.4, max_pause=0.2, n_cycles=1, replicas=3, replica_noise=0.0)
     theta = np.stack([lee2009(), lee2009() * 0.9 + 0.05])
-    mixed = Trainer(TrainConfig(model_variants=True, **timing))
-    models = [(dt, float(c.stiffness)) for dt, c in mixed.config.models()]
-    assert models == [(5e-4, 5e3), (2.5e-4, 5e3), (5e-4, 1e4)]  # the default dt, half, stiff
+    varied = Trainer(TrainConfig(model_ranges="stiffness=0.05:1,torque=0.8:1.2", **timing))
     plain = Trainer(TrainConfig(**timing))
-    assert mixed.steps_per_candidate == sum(mixed.model_steps) > 3 * plain.steps_per_candidate
-    cfg = mixed.objective
-    parts = [sj.evaluate(theta, config=cfg, dt=dt, n_steps=n, contact=sj.ContactParams(stiffness=k))
-             for (dt, k), n in zip(models, mixed.model_steps, strict=True)]
-    want = np.mean([np.asarray(o.score, np.float64) for o in parts], 0)
-    got, ok = mixed.evaluate(theta)
-    np.testing.assert_array_equal(got, want)
-    assert ok.all() and not np.array_equal(got, plain.evaluate(theta)[0])
-
-
-def test_model_variants_with_aggregate_min_take_the_worst_model():
-    from snakejax.control.controller import lee2009
-    from snakejax.train import TrainConfig, Trainer
-
-    timing = dict(march_time=0.4, max_pause=0.2, n_cycles=1, replicas=1, model_variants=True)
-    theta = np.stack([lee2009(), lee2009() * 0.9 + 0.05])
-    worst, mean = Trainer(TrainConfig(aggregate="min", **timing)), Trainer(TrainConfig(**timing))
-    per_model = [Trainer(TrainConfig(**{**timing, "model_variants": False, "dt": dt})) for dt in (2e-3, 1e-3)]
-    lo = worst.evaluate(theta)[0]
-    assert np.all(lo <= mean.evaluate(theta)[0]) and np.all(lo <= per_model[0].evaluate(theta)[0])
-    assert np.all(lo <= per_model[1].evaluate(theta)[0])
+    assert varied.config.model_ranges == "stiffness=0.05:1,torque=0.8:1.2"
+    assert varied.steps_per_candidate == plain.steps_per_candidate
+    got, ok = varied.evaluate(theta, iteration=2)
+    assert np.array_equal(got, varied.evaluate(theta, iteration=2)[0]) and ok.all()
+    # what it does, spelled out: three models drawn from (seed, iteration), each copy its own
+    rng = np.random.default_rng([0, 2, 0x30DE1])
+    draws = varied.model_ranges.draw(rng, 3)
+    per_copy = [np.asarray(sj.evaluate(theta, config=varied.objective, variation=draws[r]).score, np.float64)
+                for r in range(3)]
+    np.testing.assert_array_equal(got, np.mean(per_copy, 0))
+    assert not np.array_equal(got, plain.evaluate(theta, iteration=2)[0])
+    res = varied.rescore(theta[0])
+    assert res["model_ranges"] == varied.config.model_ranges
+    assert res["nominal"] == float(np.asarray(sj.evaluate(theta[:1], config=varied.objective).score)[0])
+    assert TrainConfig(model_ranges="shipped").model_ranges == sj.SHIPPED_RANGES.text()
+    assert TrainConfig().physics_record()["model_ranges"] == "none"
+    with pytest.raises(ValueError, match="model_ranges: .*is not name=lo:hi"):
+        TrainConfig(model_ranges="softness=0.1:1")
+    path = pathlib.Path(tmp_path) / "config.json"
+    old = {k: v for k, v in dataclasses.asdict(TrainConfig()).items() if k != "model_ranges"}
+    path.write_text(json.dumps({**old, "model_variants": False, "soft_contact": 1.0}))
+    assert TrainConfig.from_json(path).model_ranges == "none"
+    for retired, value in (("model_variants", True), ("soft_contact", 0.04)):
+        path.write_text(json.dumps({**old, retired: value}))
+        with pytest.raises(ValueError, match=f"{retired} is no longer an option: .*replaced by model_ranges"):
+            TrainConfig.from_json(path)
 
 
 def test_init_warm_starts_a_run_from_a_controller_file(tmp_path, capsys):
@@ -490,23 +495,3 @@ def test_body_option_builds_the_named_body_and_checks_its_step(tmp_path):
     assert TrainConfig.from_json(path).body == "permeable"
     params = _init_params("docs/controllers/slope02_wave_seed1.json", TrainConfig(body="solid", family="wave"))
     assert np.array_equal(params, sj.load_controller("docs/controllers/slope02_wave_seed1.json").params)
-
-
-def test_soft_contact_adds_softer_grounds_at_the_same_damping_ratio():
-    """``--soft-contact S``: every copy also scored on ground at √S and S of the default stiffness,
-    damping scaled by the square root (the same ratio); the run records its models; S outside
-    (0, 1] is refused."""
-    from snakejax.train import TrainConfig
-
-    models = TrainConfig(soft_contact=0.04).models()
-    k = [float(c.stiffness) for _, c in models]
-    assert k == pytest.approx([5e3, 1e3, 200.0])
-    ratio = [float(c.damping) / np.sqrt(float(c.stiffness)) for _, c in models]
-    assert ratio == pytest.approx([ratio[0]] * 3)
-    assert all(dt == 5e-4 for dt, _ in models) and len(TrainConfig().models()) == 1
-    rec = TrainConfig(soft_contact=0.04).physics_record()
-    assert [m["stiffness"] for m in rec["models"]] == pytest.approx(k)
-    assert TrainConfig().physics_record()["models"] is None
-    for bad in (0.0, 1.5, float("nan")):
-        with pytest.raises(ValueError, match="soft_contact must be in"):
-            TrainConfig(soft_contact=bad)

@@ -9,6 +9,7 @@ from __future__ import annotations
 DEFAULT_DT = 5e-4  # snakejax.physics.simulate.DEFAULT_DT (= snakejax.task.evaluate.DEFAULT_DT)
 FRICTION = 1.0  # snakejax.model.system.ContactParams().friction
 STIFFNESS = 5.0e3  # snakejax.model.system.ContactParams().stiffness
+SHIPPED_RANGES = "stiffness=0.02:1,damping=0.5:1.5,friction=0.7:1.3,mass=0.8:1.2,torque=0.8:1.2"  # model.variation
 BUMP_HEIGHT, BUMP_WIDTH, BUMP_DENSITY = 0.05, 0.5, 0.5  # snakejax.model.terrain
 TERRAIN_KINDS = ("flat", "slope", "bumps")  # snakejax.model.terrain.TERRAIN_KINDS
 PRESETS = ("lee2009",)  # snakejax.control.controller.PRESETS
@@ -53,8 +54,7 @@ TRAIN = {  # dataclasses.asdict(snakejax.train.TrainConfig())
     "steer": False,
     "heading_deg": 0.0,
     "heading_penalty": 0.0,
-    "model_variants": False,
     "init": (),
     "body": "permeable",
-    "soft_contact": 1.0,
+    "model_ranges": "none",
 }

@@ -2,7 +2,8 @@
 
     snakejax evaluate [--controller] lee2009|PATH.json [--slope S] [--friction MU] [--dt DT]
         [--terrain flat|slope|bumps --bump-height H --bump-width W --terrain-seed S --terrains K]
-        [--heading DEG] [--body solid|permeable] [--nudges K [--nudge-scale 1e-6] [--nudge-seed 0]] [--json]
+        [--heading DEG] [--body solid|permeable]
+        [--nudges K [--nudge-scale 1e-6] [--nudge-seed 0] [--model-ranges shipped|none|name=lo:hi,...]] [--json]
 
 Prints the score and diagnostics; with ``--json``, exactly one JSON object on stdout with
 the keys ``controller, terrain, slope, friction, dt, n_steps, score, speed,
@@ -21,7 +22,9 @@ The objective is chaotic over its 15-s horizon, so one score is one draw: ``--nu
 also scores K copies of the controller whose weights are nudged by a relative
 ``--nudge-scale`` of each bound's range (Gaussian, seed ``--nudge-seed``) and reports their
 mean, standard deviation, median and range under ``"nudged"`` (blown-up copies are counted
-and left out of the statistics).
+and left out of the statistics).  With ``--model-ranges`` every nudged copy also runs in its
+own model variation drawn from the ranges (:class:`~snakejax.model.variation.ModelRanges`;
+the same stream for the same ``--nudge-seed``): the expected speed over nudges and models.
 """
 
 from __future__ import annotations
@@ -60,6 +63,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--nudge-scale", type=float, default=1e-6,
                         help="nudge std as a fraction of each bound's range (default 1e-6)")
     parser.add_argument("--nudge-seed", type=int, default=0, help="seed of the nudges")
+    parser.add_argument("--model-ranges", default="none", metavar="RANGES",
+                        help="run every nudged copy in its own model drawn from these ranges ('shipped', 'none' or "
+                             "name=lo:hi,... over stiffness, damping, friction, mass, torque; default none)")
     parser.add_argument("--json", action="store_true", help="print one JSON object instead of text")
     from ..task.distributed import add_arguments as add_process_arguments
 
@@ -93,6 +99,11 @@ def run(args: argparse.Namespace) -> int:
         raise ValueError(f"--nudge-scale must be positive and finite, got {plain(args.nudge_scale)}")
     if args.stiffness is not None and not (math.isfinite(args.stiffness) and args.stiffness > 0):
         raise ValueError(f"--stiffness must be positive and finite, got {plain(args.stiffness)}")
+    from ..model.variation import ModelRanges
+
+    ranges = ModelRanges.parse(args.model_ranges)
+    if not ranges.is_nominal and not args.nudges:
+        raise ValueError("--model-ranges varies the nudged copies: give --nudges K as well")
     friction = float(ContactParams().friction) if args.friction is None else args.friction
     stiffness = float(ContactParams().stiffness) if args.stiffness is None else args.stiffness
     config = ObjectiveConfig(heading=heading_from_args(args))
@@ -149,7 +160,9 @@ def run(args: argparse.Namespace) -> int:
         rng = np.random.default_rng(args.nudge_seed)
         theta = np.asarray(saved.params, float)
         copies = np.clip(theta + args.nudge_scale * (hi - lo) * rng.standard_normal((args.nudges, theta.size)), lo, hi)
-        nudged = evaluate(copies, spec=saved.spec, layout=saved.layout, **ground)
+        factors = None if ranges.is_nominal else ranges.draw(np.random.default_rng([args.nudge_seed, 0x30DE1]),
+                                                              args.nudges)
+        nudged = evaluate(copies, spec=saved.spec, layout=saved.layout, variation=factors, **ground)
         blew, sc_all, fell = (np.asarray(x) for x in (nudged.blew_up, nudged.score, nudged.fell))
         if K > 1:  # a copy's score is its mean over the fields
             blew, sc_all, fell = blew.any(-1), sc_all.mean(-1), fell.any(-1)
@@ -157,6 +170,7 @@ def run(args: argparse.Namespace) -> int:
         sc = np.asarray(sc_all, float)[ok]
         result["nudged"] = {
             "count": int(args.nudges), "scale": args.nudge_scale, "seed": args.nudge_seed,
+            "model_ranges": ranges.text(),
             "blew_up": int((~ok).sum()), "fell": int(fell[ok].sum()),
             "mean": float(sc.mean()) if sc.size else None, "std": float(sc.std()) if sc.size else None,
             "median": float(np.median(sc)) if sc.size else None,
@@ -193,7 +207,8 @@ def run(args: argparse.Namespace) -> int:
                 print("warning: the horizon ended before all cycles completed")
         nd = result.get("nudged")
         if nd and nd["mean"] is not None:
-            print(f"nudged ×{nd['count']} ({nd['scale']:g})  mean {nd['mean']:.4g} ± {nd['std']:.3g}  median "
+            models = "" if nd["model_ranges"] == "none" else f", models {nd['model_ranges']}"
+            print(f"nudged ×{nd['count']} ({nd['scale']:g}{models})  mean {nd['mean']:.4g} ± {nd['std']:.3g}  median "
                   f"{nd['median']:.4g}  range [{nd['min']:.4g}, {nd['max']:.4g}]  fell {nd['fell']}, blew up {nd['blew_up']}")
     return 1 if result["blew_up"] else 0
 

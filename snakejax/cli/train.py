@@ -12,7 +12,7 @@ import json
 import math
 import pathlib
 
-from .defaults import AGGREGATES, BODIES, FAMILIES, FRICTION, STRATEGIES, TRAIN
+from .defaults import AGGREGATES, BODIES, FAMILIES, FRICTION, SHIPPED_RANGES, STRATEGIES, TRAIN
 from .options import (
     add_terrain_arguments,
     check_out_folder,
@@ -25,8 +25,7 @@ from .options import (
 # flag dest -> TrainConfig field, for the flags that map one to one
 FIELDS = {
     "population": "population", "iterations": "iterations", "seed": "seed", "joints": "joints", "steer": "steer",
-    "family": "family", "model_variants": "model_variants", "body": "body",
-    "soft_contact": "soft_contact",
+    "family": "family", "model_ranges": "model_ranges", "body": "body",
     "heading_penalty": "heading_penalty", "aggregate": "aggregate", "friction": "friction", "dt": "dt",
     "strategy": "strategy", "neighbour_scale": "neighbour_scale", "r0": "r0", "cooling": "cooling", "replicas": "replicas",
     "replica_noise": "replica_noise", "march_time": "march_time", "max_pause": "max_pause", "cycles": "n_cycles",
@@ -60,14 +59,12 @@ def add_arguments(p):
     p.add_argument("--body", choices=BODIES, default=None,
                    help="the worm's body: solid (non-adjacent segments collide, stops hold; needs --dt <= 0.001) or "
                         f"permeable (segments pass through each other, soft stops) (default {d['body']})")
-    p.add_argument("--soft-contact", type=float, default=None, metavar="S",
-                   help="also score every copy on softer ground, at sqrt(S) and S of the default contact stiffness "
-                        "(0 < S <= 1; combined by --aggregate): gaits that hold on soft ground such as MuJoCo's "
-                        f"default contact (default {d['soft_contact']:g}: off)")
-    p.add_argument("--model-variants", action="store_true", default=None,
-                   help="score every copy also at dt/2 and with 2x contact stiffness (the three models combined by "
-                        "--aggregate): "
-                        "gaits that do not exploit the discretisation or the contact spring (4x cost; default off)")
+    p.add_argument("--model-ranges", default=None, metavar="RANGES",
+                   help="run every copy in its own model drawn from these ranges of factors on ground stiffness "
+                        "(log-uniform), damping (on sqrt(stiffness factor)), friction, segment mass and torque: "
+                        f"'shipped' ({SHIPPED_RANGES}: gaits that hold on soft ground such as MuJoCo's default "
+                        "contact), 'none', or "
+                        f"name=lo:hi,... (no extra cost) (default {d['model_ranges']})")
     p.add_argument("--steer", action="store_true", default=None,
                    help="closed-loop steering: heading feedback on the yaw muscles, gains learned (needs pitch-yaw; "
                         "default off)")
@@ -77,7 +74,7 @@ def add_arguments(p):
                    help="comma-separated slope ratios to train on at once (overrides --slope), e.g. 0,0.1,0.2 "
                         "(default: --slope alone)")
     p.add_argument("--aggregate", choices=AGGREGATES, default=None,
-                   help=f"combine the slopes' (and --model-variants') scores by their mean or their minimum (worst case) "
+                   help=f"combine the slopes' scores by their mean or their minimum (worst case) "
                         f"(default {d['aggregate']})")
     p.add_argument("--friction", type=float, default=None, help=f"Coulomb friction coefficient (default {FRICTION:g})")
     p.add_argument("--dt", type=float, default=None, help=f"simulation step in s (default {d['dt']:g})")
@@ -90,8 +87,8 @@ def add_arguments(p):
                    help=f"neighbour step std as a fraction of each bound's range (default {d['neighbour_scale']:g})")
     p.add_argument("--init", metavar="CONTROLLER", default=None,
                    help="warm start: begin the search at this controller (a preset or a controller JSON file of the "
-                        "same --family, --joints and --steer), e.g. to make a gait robust with --model-variants "
-                        "--aggregate min (default: anywhere in the box)")
+                        "same --family, --joints and --steer), e.g. to make a gait robust with --model-ranges shipped "
+                        "(default: anywhere in the box)")
     p.add_argument("--r0", type=float, default=None,
                    help="annealing's initial exploration factor: the chance a candidate is drawn anywhere in the box "
                         f"rather than near the best (default {d['r0']:g}, the original's)")

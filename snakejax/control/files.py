@@ -117,13 +117,13 @@ def spec_from_dict(d) -> WormSpec:
         raise ValueError(f"invalid 'spec': {e}") from None
 
 
-def physics_record(spec: WormSpec, contact, dt: float, dtype: str = "float32", models: list | None = None) -> dict:
+def physics_record(spec: WormSpec, contact, dt: float, dtype: str = "float32", model_ranges: str = "none") -> dict:
     """The physics a gait is made or scored under: the body, the ground contact law
     (:class:`~snakejax.model.system.ContactParams`), the segment contact law
     (:class:`~snakejax.model.system.SelfContact`, None without self-collision), the step (s)
-    and precision, the other models a training run also scored every copy with (``models``:
-    ``[{"dt", "stiffness", "damping"}, ...]``, None for one model), and a ``fingerprint`` (12 hex
-    digits) of these and every spec field."""
+    and precision, the model variations a training run drew every copy's model from
+    (``model_ranges``, :class:`~snakejax.model.variation.ModelRanges` text; ``"none"``), and a
+    ``fingerprint`` (12 hex digits) of these and every spec field."""
     rec = {
         "body": spec.body or "custom",
         "self_collision": bool(spec.self_collision),
@@ -139,7 +139,7 @@ def physics_record(spec: WormSpec, contact, dt: float, dtype: str = "float32", m
         "self_contact": None,
         "dt": float(dt),
         "dtype": str(dtype),
-        "models": models,
+        "model_ranges": str(model_ranges),
     }
     if spec.self_collision:
         from ..model.system import SelfContact

@@ -1,2 +1,2 @@
 """The model: the static :class:`~.spec.WormSpec`, the traced :class:`~.system.System`, the
-terrain, the batch-last :class:`~.state.State`, and the MJCF export."""
+terrain, model variations, the batch-last :class:`~.state.State`, and the MJCF export."""

@@ -391,6 +391,9 @@ def shared_evaluate(params, *, evaluate_fn=None, exchange_: Exchange | None = No
     if theta.shape[0] == 0:
         raise ValueError("params holds no candidates")
     try:
+        if kwargs.get("variation") is not None and np.ndim(kwargs["variation"]) == 2:  # one row per candidate
+            kwargs = {**kwargs, "variation": local_block(np.asarray(kwargs["variation"]), procs.num_processes,
+                                                         procs.process_id)}
         out = evaluate_fn(local_block(theta, procs.num_processes, procs.process_id), **kwargs)
         leaves, treedef = jax.tree_util.tree_flatten(out)
         payload = _digest(theta) + _pack(leaves)
