@@ -274,3 +274,13 @@ def test_collision_cost_quick_reports_both_bodies_in_both_engines(tmp_path):
     s = doc["summary"]["folding"]
     assert 0 < s["kernel_solid_vs_permeable_wall"] < 2 and s["kernel_vs_mujoco_solid_wall"] > 0
     assert doc["machine"]["cpu_model"] and doc["machine"]["vector_isa"]
+
+
+def test_contact_probe_quick_scores_one_gait_in_both_engines(tmp_path):
+    _run("contact_probe.py", "--out", str(tmp_path))
+    doc = json.loads((tmp_path / "contact_probe.json").read_text())
+    rows = doc["rows"]
+    assert [(r["engine"], r["setting"]) for r in rows] == [
+        ("snakejax", "nominal"), ("snakejax", "ground stiffness x0.2"), ("mujoco", "default"), ("mujoco", "stiff (5 ms)")]
+    assert all(r["copies"] == 1 and r["blew_up"] == 0 and r["mean"] is not None for r in rows)
+    assert rows[0]["ratio_to_snakejax"] == 1.0 and doc["machine"]["vector_isa"]
