@@ -149,8 +149,8 @@ def kernel_rollout(batch, dtype, n_steps, dt, threads, mode="forward"):
     thread holds over the original's whole horizon (3 march/pause cycles); a call holds that
     once per thread, whatever the batch."""
     from snakejax.kernel import build
-    from snakejax.task import gradients
     from snakejax.task import evaluate as ev
+    from snakejax.task import gradients
 
     layout = sj.ControllerLayout()
     config = sj.ObjectiveConfig()

@@ -74,7 +74,7 @@ def run_one(case: str, strategy: str, family: str, seed: int, args, timing) -> l
     c = CASES[case]
     cfg = TrainConfig(strategy=strategy, family=family, seed=seed, population=args.population,
                       iterations=10**9, replicas=args.replicas, rescore=args.rescore, slope=c["slope"],
-                      extra_slopes=c["extra_slopes"], dt=args.dt, **timing)
+                      extra_slopes=c["extra_slopes"], dt=args.dt, body=args.body, **timing)
     trainer = Trainer(cfg)
     # the re-score runs on the target terrain alone (flat, or slope 0.2)
     judge = Trainer(dataclasses.replace(cfg, slope=c["target"], extra_slopes=()))
@@ -153,6 +153,8 @@ def main(argv=None) -> int:
     p.add_argument("--budget", type=float, default=None, help="largest budget in rollouts (default 20000)")
     p.add_argument("--first-budget", type=float, default=None, help="smallest budget in rollouts (default 1000)")
     p.add_argument("--population", type=int, default=64, help="candidates per iteration (default 64)")
+    p.add_argument("--body", choices=("solid", "permeable"), default="permeable",
+                   help="the worm's body (default permeable: the study's data were measured on it)")
     p.add_argument("--dt", type=float, default=None,
                    help="simulation step in s (default: snakejax's, 0.5 ms; docs/data/expected_speed/ used 0.002)")
     p.add_argument("--replicas", type=int, default=4, help="copies per candidate in the search (default 4)")

@@ -211,13 +211,15 @@ def train_robust(
     log=print,
     replicas=4,
     rescore=16,
+    body="permeable",
 ) -> pathlib.Path:
     """Train (or resume, or reuse) the slope-robust controller in run folder ``out``.
 
     Calls :func:`snakejax.train.train` with ``slope=slopes[0]``, ``extra_slopes=slopes[1:]``.
     ``cooling`` defaults to 0.9 rather than the original's 0.99: over a dozen iterations 0.99
     keeps the restart probability r near 0.9, i.e. nearly pure random search.  ``replicas`` and
-    ``rescore`` are ``snakejax train``'s (the expected-speed objective, re-scored on fresh copies).
+    ``rescore`` are ``snakejax train``'s (the expected-speed objective, re-scored on fresh copies);
+    ``body`` the worm's (the study's data were measured on the permeable body at dt = 2 ms).
     Returns the path of its ``best_controller.json``.
 
     Raises:
@@ -227,6 +229,7 @@ def train_robust(
 
     timing = dict(common.FULL_TIMING if timing is None else timing)
     cfg = TrainConfig(
+        body=body,
         population=population,
         iterations=iterations,
         seed=seed,

@@ -65,7 +65,7 @@ def train_gaits(args, out: pathlib.Path) -> dict:
                 population=args.population, iterations=args.iterations, seed=args.seed, joints="pitch-yaw",
                 steer=steer, terrain="bumps", bump_height=args.train_height, bump_width=WIDTH,
                 bump_density=DENSITY, terrains=args.train_fields, terrain_seed=0, replicas=args.replicas,
-                heading_penalty=args.heading_penalty, dt=args.dt,
+                heading_penalty=args.heading_penalty, dt=args.dt, body=args.body,
                 **(dict(march_time=1.0, max_pause=0.5, n_cycles=1) if args.quick else {}),
             )
             resume = (run / "checkpoint.npz").exists()
@@ -89,6 +89,8 @@ def main(argv=None) -> int:
     p.add_argument("--heading-penalty", type=float, default=0.0,
                    help="training score minus this x |final heading error| (length/s per rad; default 0)")
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--body", choices=("solid", "permeable"), default="permeable",
+                   help="the worm's body (default permeable: the study's data were measured on it)")
     p.add_argument("--dt", type=float, default=None,
                    help="simulation step in s, of training and scoring (default: snakejax's, 0.5 ms)")
     p.add_argument("--controller", action="append", default=[], metavar="LABEL=PATH",

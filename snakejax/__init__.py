@@ -102,6 +102,8 @@ _EXPORTS: dict[str, tuple[str, str | None]] = {
     "Outcome": ("task.objective", "Outcome"),
     "horizon_steps": ("task.objective", "horizon_steps"),
     "rollout": ("task.objective", "rollout"),
+    "show_view": ("viz.view", "show"),
+    "write_view": ("viz.view", "write_view"),
     "TrainConfig": ("train", "TrainConfig"),
     "train": ("train", None),
 }
@@ -128,6 +130,8 @@ if TYPE_CHECKING:  # the names, for type checkers and editors
     from .task.gradients import rollout_value_and_grad
     from .task.objective import ObjectiveConfig, Outcome, horizon_steps, rollout
     from .train import TrainConfig
+    from .viz.view import show as show_view
+    from .viz.view import write_view
 
 
 _STAGES = ("model", "physics", "control", "kernel", "task", "search", "viz", "cli")
@@ -160,6 +164,8 @@ __all__ = [
     "Kinematics",
     "Ledger",
     "MarchPause",
+    "ModelRanges",
+    "ModelVariation",
     "ObjectiveConfig",
     "Outcome",
     "Plane",
@@ -169,6 +175,7 @@ __all__ = [
     "Policy",
     "Problem",
     "Result",
+    "SHIPPED_RANGES",
     "SavedController",
     "SelfContact",
     "State",
@@ -210,4 +217,6 @@ __all__ = [
     "tent_basis",
     "total_energy",
     "train",
+    "show_view",
+    "write_view",
 ]

@@ -187,7 +187,7 @@ class TrainConfig:
     heading_deg: float = 0.0
     heading_penalty: float = 0.0
     init: tuple[float, ...] = ()
-    body: str = "permeable"
+    body: str = "solid"
     model_ranges: str = "none"
 
     def __post_init__(self):
@@ -799,8 +799,8 @@ class _Progress:
 
 
 ARTIFACTS = ("config.json", "checkpoint.npz", "history.csv", "best_controller.json", "learning_curve.png",
-             "controls.png", "gait.png", "gait.gif", "summary.json")
-FIGURES = ("learning_curve.png", "controls.png", "gait.png", "gait.gif")
+             "controls.png", "gait.png", "gait.gif", "view.html", "summary.json")
+FIGURES = ("learning_curve.png", "controls.png", "gait.png", "gait.gif", "view.html")
 
 
 def train(config: TrainConfig | None, out, resume: bool = False, progress: bool = True, figures: bool = True,
@@ -899,6 +899,8 @@ def _train(config, out: pathlib.Path, resume: bool, progress: bool, figures: boo
         fig.learning_curve(history, out / "learning_curve.png")
         fig.control_functions(best, trainer.layout, out / "controls.png")
         fig.gait_artifacts(best, trainer.layout, trainer.spec, trainer.objective, config, out)
+        from .viz.view import write_view
+        write_view(out, out / "view.html")  # the interactive 3D page of the best gait
         written += list(FIGURES)
     written.append("summary.json")
     summary = dict(

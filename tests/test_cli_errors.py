@@ -14,7 +14,7 @@ import pytest
 from snakejax.cli import build_parser, main
 
 TINY = ["--population", "4", "--iterations", "1", "--march-time", "0.4", "--max-pause", "0.2", "--cycles", "1",
-        "--replicas", "2", "--rescore", "2", "--no-figures"]
+        "--replicas", "2", "--rescore", "2", "--no-figures", "--body", "permeable"]
 
 
 def _one_error(capsys, argv, command):

@@ -295,7 +295,7 @@ def test_two_local_processes_gather_through_the_coordinator(tmp_path):
 
 
 TRAIN = ["--population", "8", "--iterations", "2", "--march-time", "0.4", "--max-pause", "0.2", "--cycles", "1",
-         "--no-figures", "--json", "--seed", "3"]
+         "--no-figures", "--json", "--seed", "3", "--body", "permeable"]
 
 
 def _numbers(path):

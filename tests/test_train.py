@@ -7,6 +7,7 @@ import fcntl
 import json
 import os
 import pathlib
+import re
 import subprocess
 import sys
 
@@ -17,7 +18,8 @@ from PIL import Image
 from snakejax.cli import main
 
 TINY = ["--population", "4", "--iterations", "3", "--march-time", "0.4", "--max-pause", "0.2", "--cycles", "2",
-        "--replicas", "2", "--rescore", "3"]
+        "--replicas", "2", "--rescore", "3", "--body", "permeable"]
+"""A tiny run on the permeable body (its kernel builds fastest; the solid default is tested on its own)."""
 ENV = {**os.environ, "MPLBACKEND": "Agg"}
 
 
@@ -40,7 +42,7 @@ def test_tiny_train_writes_every_artifact(tmp_path, capsys):
     assert out["run_dir"] == str(run)
     listed = [line.strip() for line in printed.out.splitlines() if line.startswith("  ")]
     for name in ("config.json", "checkpoint.npz", "history.csv", "best_controller.json", "learning_curve.png",
-                 "controls.png", "gait.png", "gait.gif", "summary.json"):
+                 "controls.png", "gait.png", "gait.gif", "view.html", "summary.json"):
         assert str(run / name) in listed, name
     assert out["artifacts"] == listed[:-1]
     command = listed[-1]
@@ -51,7 +53,7 @@ def test_tiny_train_writes_every_artifact(tmp_path, capsys):
     assert np.isfinite([out["expected"]["mean"], out["expected"]["se"], out["best_se"]]).all()
     assert pathlib.Path(out["best_controller"]).exists()
     for name in ("config.json", "checkpoint.npz", "history.csv", "best_controller.json", "learning_curve.png",
-                 "controls.png", "gait.png", "gait.gif", "summary.json"):
+                 "controls.png", "gait.png", "gait.gif", "view.html", "summary.json"):
         assert (run / name).stat().st_size > 0, name
     with Image.open(run / "gait.gif") as gif:
         assert gif.n_frames > 5
@@ -65,7 +67,16 @@ def test_tiny_train_writes_every_artifact(tmp_path, capsys):
     np.testing.assert_allclose(r, 0.99 ** np.arange(1, 4), rtol=1e-6)
     # The learned controller is a valid file for `snakejax evaluate`, with the command printed.
     assert main([*command.split()[1:], "--json"]) == 0
-    assert json.loads(capsys.readouterr().out)["nudged"]["count"] == 16
+    scored = json.loads(capsys.readouterr().out)
+    assert scored["nudged"]["count"] == 16
+    # The 3D page shows the best controller on the run's task, with the score the command it names gives.
+    page = (run / "view.html").read_text(encoding="utf-8")
+    data = json.loads(re.search(r'<script type="application/json" id="snakejax-data">(.*?)</script>', page, re.S)[1])
+    cmd = data["evaluate"].split()
+    assert cmd[cmd.index("--march-time") + 1] == "0.4" and cmd[cmd.index("--cycles") + 1] == "2"
+    assert main([*cmd[1:], "--json"]) == 0
+    assert data["worms"][0]["outcome"]["completed"]
+    assert data["worms"][0]["outcome"]["score"] == json.loads(capsys.readouterr().out)["score"]
     # The same folder cannot be reused without --resume.
     assert main(["train", *TINY, "--out", str(run)]) == 2
 
@@ -108,7 +119,7 @@ def test_resume_extends_a_finished_run_exactly(tmp_path, capsys, monkeypatch):
     other flags typed on --resume must equal the run's; every file goes through a temporary
     file of this process's own (its pid in the name) renamed into place."""
     base = ["--population", "4", "--march-time", "0.4", "--max-pause", "0.2", "--cycles", "1", "--no-figures",
-            "--seed", "3"]
+            "--seed", "3", "--body", "permeable"]
     full, part = tmp_path / "full", tmp_path / "part"
     renames = []
     real_replace = os.replace
@@ -212,7 +223,7 @@ def test_multi_slope_objective_aggregates(tmp_path):
     from snakejax.control.controller import lee2009
     from snakejax.train import TrainConfig, Trainer
 
-    timing = dict(march_time=0.4, max_pause=0.2, n_cycles=1)
+    timing = dict(march_time=0.4, max_pause=0.2, n_cycles=1, body="permeable")
     both = Trainer(TrainConfig(slope=0.0, extra_slopes=(0.2,), **timing))
     flat = Trainer(TrainConfig(slope=0.0, **timing))
     up = Trainer(TrainConfig(slope=0.2, **timing))
@@ -238,7 +249,7 @@ def test_replicas_average_nudged_copies():
     from snakejax.control.controller import lee2009
     from snakejax.train import TrainConfig, Trainer
 
-    timing = dict(march_time=0.4, max_pause=0.2, n_cycles=1)
+    timing = dict(march_time=0.4, max_pause=0.2, n_cycles=1, body="permeable")
     theta = np.stack([lee2009(), lee2009()])
     plain = Trainer(TrainConfig(replicas=1, **timing))
     exact = Trainer(TrainConfig(replicas=3, replica_noise=0.0, **timing))
@@ -324,7 +335,7 @@ def test_common_nudges_compare_candidates_on_the_same_noise(tmp_path):
     from snakejax.control.controller import lee2009
     from snakejax.train import TrainConfig, Trainer
 
-    timing = dict(march_time=0.4, max_pause=0.2, n_cycles=1, replica_noise=1e-3)
+    timing = dict(march_time=0.4, max_pause=0.2, n_cycles=1, replica_noise=1e-3, body="permeable")
     theta = np.stack([lee2009(), lee2009()])
     assert TrainConfig().replicas > 1 and TrainConfig().common_nudges
     common = Trainer(TrainConfig(replicas=3, rescore=3, **timing))
@@ -354,7 +365,7 @@ def test_evolution_strategies_train_and_extend_exactly(tmp_path, strategy):
     as one asked for that many (the evosax state is checkpointed)."""
     pytest.importorskip("evosax")
     base = ["--strategy", strategy, "--population", "6", "--march-time", "0.4", "--max-pause", "0.2", "--cycles", "1",
-            "--replicas", "2", "--rescore", "2", "--no-figures", "--json"]
+            "--replicas", "2", "--rescore", "2", "--no-figures", "--json", "--body", "permeable"]
     full, part = tmp_path / "full", tmp_path / "part"
     assert main(["train", *base, "--iterations", "3", "--out", str(full)]) == 0
     assert main(["train", *base, "--iterations", "2", "--out", str(part)]) == 0
@@ -395,7 +406,7 @@ def test_model_ranges_give_every_copy_its_own_model(tmp_path):
     from snakejax.control.controller import lee2009
     from snakejax.train import TrainConfig, Trainer
 
-    timing = dict(march_time=0.4, max_pause=0.2, n_cycles=1, replicas=3, replica_noise=0.0)
+    timing = dict(march_time=0.4, max_pause=0.2, n_cycles=1, replicas=3, replica_noise=0.0, body="permeable")
     theta = np.stack([lee2009(), lee2009() * 0.9 + 0.05])
     varied = Trainer(TrainConfig(model_ranges="stiffness=0.05:1,torque=0.8:1.2", **timing))
     plain = Trainer(TrainConfig(**timing))
@@ -436,7 +447,8 @@ def test_init_warm_starts_a_run_from_a_controller_file(tmp_path, capsys):
     src = sj.load_controller("docs/controllers/slope02_wave_seed1.json")
     run = tmp_path / "warm"
     args = ["--population", "4", "--iterations", "1", "--march-time", "0.4", "--max-pause", "0.2", "--cycles", "1",
-            "--replicas", "1", "--rescore", "0", "--family", "wave", "--strategy", "metropolis", "--no-figures"]
+            "--replicas", "1", "--rescore", "0", "--family", "wave", "--strategy", "metropolis", "--no-figures",
+            "--body", "permeable"]
     assert main(["train", *args, "--init", "docs/controllers/slope02_wave_seed1.json", "--json", "--out", str(run)]) == 0
     config = json.loads((run / "config.json").read_text())
     assert config["init"] == [float(x) for x in src.params]
@@ -482,7 +494,7 @@ def test_body_option_builds_the_named_body_and_checks_its_step(tmp_path):
     solid = TrainConfig(body="solid", family="wave").worm_spec()
     assert solid.self_collision and solid.stop_law == "one-sided" and solid.body == "solid"
     assert solid == sj.WormSpec(n_muscles=9).with_body("solid")
-    assert TrainConfig().worm_spec().body == "permeable"
+    assert TrainConfig().worm_spec().body == "solid"
     with pytest.raises(ValueError, match="too long for the solid body"):
         TrainConfig(body="solid", dt=2e-3)
     with pytest.raises(ValueError, match="body must be one of"):

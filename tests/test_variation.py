@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 
 import snakejax as sj
-from snakejax.model.variation import NAMED_RANGES, SHIPPED_RANGES, ModelRanges, ModelVariation, check_factors
 from snakejax.kernel import build
+from snakejax.model.variation import NAMED_RANGES, SHIPPED_RANGES, ModelRanges, ModelVariation, check_factors
 from snakejax.task import evaluate as ev
 
 needs_kernel = pytest.mark.skipif(not build.enabled() or build.compiler() is None,

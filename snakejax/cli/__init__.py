@@ -24,6 +24,7 @@ COMMANDS = {
     "evaluate": ("snakejax.cli.evaluate", "score a controller (preset or JSON file) with the original's objective"),
     "train": ("snakejax.cli.train", "learn a gait with batched simulated annealing (the main job)"),
     "animate": ("snakejax.cli.animate", "render the gait GIF of a controller (preset or JSON file)"),
+    "view": ("snakejax.cli.view", "write an interactive 3D view of a gait: one self-contained HTML page"),
 }
 
 ERRORS = (OSError, ValueError, FloatingPointError)

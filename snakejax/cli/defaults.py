@@ -55,6 +55,6 @@ TRAIN = {  # dataclasses.asdict(snakejax.train.TrainConfig())
     "heading_deg": 0.0,
     "heading_penalty": 0.0,
     "init": (),
-    "body": "permeable",
+    "body": "solid",
     "model_ranges": "none",
 }

@@ -2,7 +2,7 @@
 
     snakejax evaluate [--controller] lee2009|PATH.json [--slope S] [--friction MU] [--dt DT]
         [--terrain flat|slope|bumps --bump-height H --bump-width W --terrain-seed S --terrains K]
-        [--heading DEG] [--body solid|permeable]
+        [--heading DEG] [--body solid|permeable] [--march-time S --max-pause S --cycles N]
         [--nudges K [--nudge-scale 1e-6] [--nudge-seed 0] [--model-ranges shipped|none|name=lo:hi,...]] [--json]
 
 Prints the score and diagnostics; with ``--json``, exactly one JSON object on stdout with
@@ -35,7 +35,7 @@ import math
 
 import numpy as np
 
-from .defaults import BODIES, DEFAULT_DT, FRICTION, STIFFNESS
+from .defaults import BODIES, DEFAULT_DT, FRICTION, STIFFNESS, TRAIN
 from .options import (
     add_controller_argument,
     add_terrain_arguments,
@@ -58,6 +58,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              "hold) or permeable (default: the body the file records)")
     parser.add_argument("--stiffness", type=float, default=None,
                         help=f"ground contact stiffness per point (normal and tangential) (default {STIFFNESS:g})")
+    parser.add_argument("--march-time", type=float, default=TRAIN["march_time"],
+                        help=f"march duration per cycle (s) (default {TRAIN['march_time']:g}, the original's)")
+    parser.add_argument("--max-pause", type=float, default=TRAIN["max_pause"],
+                        help=f"longest pause per cycle (s) (default {TRAIN['max_pause']:g}, the original's)")
+    parser.add_argument("--cycles", type=int, default=TRAIN["n_cycles"],
+                        help=f"march/pause cycles averaged (default {TRAIN['n_cycles']}, the original's)")
     parser.add_argument("--nudges", type=int, default=0,
                         help="also score K nudged copies and report their spread (chaos; default 0)")
     parser.add_argument("--nudge-scale", type=float, default=1e-6,
@@ -106,7 +112,15 @@ def run(args: argparse.Namespace) -> int:
         raise ValueError("--model-ranges varies the nudged copies: give --nudges K as well")
     friction = float(ContactParams().friction) if args.friction is None else args.friction
     stiffness = float(ContactParams().stiffness) if args.stiffness is None else args.stiffness
-    config = ObjectiveConfig(heading=heading_from_args(args))
+    for flag, v in (("--march-time", args.march_time), ("--max-pause", args.max_pause)):
+        if not (math.isfinite(v) and v > 0):
+            raise ValueError(f"{flag} must be positive and finite (s), got {plain(v)}")
+    if args.cycles < 1:
+        raise ValueError(f"--cycles must be a positive integer, got {args.cycles}")
+    from ..control.gait import GaitConfig
+
+    config = ObjectiveConfig(gait=GaitConfig(march_time=args.march_time, max_pause=args.max_pause),
+                             n_cycles=args.cycles, heading=heading_from_args(args))
     K = args.terrains
     ground = dict(terrain=terrain, terrains=K, friction=friction, dt=args.dt, config=config,
                   contact=ContactParams(stiffness=stiffness, friction=friction))
