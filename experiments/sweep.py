@@ -114,9 +114,10 @@ def reevaluating(strategy, iterations: int, nudge: float = REEVAL_NUDGE):
     from snakejax import anneal
 
     class Reevaluating(anneal.Strategy):
-        inner: anneal.Strategy
-        n_search: int = eqx.field(static=True)
-        scale: float = eqx.field(static=True)
+        # after Strategy's own fields (lower, upper, start=None): every field needs a default
+        inner: anneal.Strategy | None = None
+        n_search: int = eqx.field(static=True, default=0)
+        scale: float = eqx.field(static=True, default=1e-6)
 
         def init(self, key, config):
             return self.inner.init(key, config)
@@ -133,7 +134,7 @@ def reevaluating(strategy, iterations: int, nudge: float = REEVAL_NUDGE):
             final = state.iteration >= self.n_search
             return jax.tree_util.tree_map(lambda a, b: jnp.where(final, a, b), done, new)
 
-    return Reevaluating(strategy.lower, strategy.upper, strategy, int(iterations), float(nudge))
+    return Reevaluating(strategy.lower, strategy.upper, inner=strategy, n_search=int(iterations), scale=float(nudge))
 
 
 @functools.lru_cache(maxsize=16)

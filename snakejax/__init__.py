@@ -26,8 +26,11 @@ elementwise per candidate.  Read top-down, one stage a module:
 * :mod:`snakejax.search` — problems, budgets and results, restart / Metropolis annealing
   (ask/tell), the library optimizers (optimistix, jaxopt, optax, evosax), smoothing, the
   evaluation ledger.
-* :mod:`snakejax.viz` — side views, GIFs and figures of scored rollouts.
-* :mod:`snakejax.train` — the main job (``snakejax train``); :mod:`snakejax.cli` — the commands.
+* :mod:`snakejax.viz` — side views, GIFs and figures of scored rollouts, and the interactive
+  3D page (``snakejax view``).
+* :mod:`snakejax.run` — a training run: the plan (:class:`TrainConfig`), the scorer, checkpoints,
+  the locked run folder, progress and the loop; :mod:`snakejax.train` gathers it as the main job
+  (``snakejax train``); :mod:`snakejax.cli` — the commands.
 
 Imports are lazy (:pep:`562`): ``import snakejax`` loads nothing heavy, and each name below is
 imported from its stage on first use, so the command line's ``--help`` starts without jax.
@@ -134,7 +137,7 @@ if TYPE_CHECKING:  # the names, for type checkers and editors
     from .viz.view import write_view
 
 
-_STAGES = ("model", "physics", "control", "kernel", "task", "search", "viz", "cli")
+_STAGES = ("model", "physics", "control", "kernel", "task", "witness", "search", "viz", "run", "cli")
 
 
 def __getattr__(name: str):

@@ -15,6 +15,7 @@ import numpy as np
 import pytest
 from PIL import Image
 
+import snakejax as sj
 from snakejax.cli import main
 
 TINY = ["--population", "4", "--iterations", "3", "--march-time", "0.4", "--max-pause", "0.2", "--cycles", "2",
@@ -44,9 +45,11 @@ def test_tiny_train_writes_every_artifact(tmp_path, capsys):
     for name in ("config.json", "checkpoint.npz", "history.csv", "best_controller.json", "learning_curve.png",
                  "controls.png", "gait.png", "gait.gif", "view.html", "summary.json"):
         assert str(run / name) in listed, name
-    assert out["artifacts"] == listed[:-1]
-    command = listed[-1]
-    assert command == f"snakejax evaluate {run / 'best_controller.json'} --nudges 16"
+    assert out["artifacts"] == listed[:-2]
+    rerun, command = listed[-2:]
+    assert rerun == f"snakejax evaluate {run}"
+    assert command == (f"snakejax evaluate {run / 'best_controller.json'} --nudges 16 --nudge-scale 0.0001 "
+                       "--march-time 0.4 --max-pause 0.2 --cycles 2")
     assert "one draw of a chaotic objective" in printed.out
     assert "expected speed (fresh re-score, 3/3 nudged copies)" in printed.out
     assert out["objective"] == "expected" and out["expected"]["copies"] == 3
@@ -65,10 +68,23 @@ def test_tiny_train_writes_every_artifact(tmp_path, capsys):
     header = [h for h in (run / "history.csv").read_text().splitlines()[0].split(",") if h != "wall_time"]
     r = [float(row[header.index("r")]) for row in hist]
     np.testing.assert_allclose(r, 0.99 ** np.arange(1, 4), rtol=1e-6)
+    # `snakejax evaluate RUN_DIR` re-scores with the run's plan: the printed expected speed, bit for bit;
+    # the same from Python with the plan in summary.json.
+    assert main([*rerun.split()[1:], "--json"]) == 0
+    assert json.loads(capsys.readouterr().out)["expected"] == out["expected"]
+    from snakejax.train import TrainConfig, Trainer
+
+    saved = sj.load_controller(run / "best_controller.json")
+    assert Trainer(TrainConfig.from_dict(out["config"])).rescore(saved.params) == out["expected"]
+    assert main([*rerun.split()[1:]]) == 0
+    assert f"{out['expected']['mean']:.4f} ± {out['expected']['se']:.3f}" in capsys.readouterr().out
+    assert main(["evaluate", str(run), "--slope", "0.1"]) == 2  # the plan is the run's: one line names the flag
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "--slope cannot change it" in err[0]
     # The learned controller is a valid file for `snakejax evaluate`, with the command printed.
     assert main([*command.split()[1:], "--json"]) == 0
     scored = json.loads(capsys.readouterr().out)
-    assert scored["nudged"]["count"] == 16
+    assert scored["nudged"]["count"] == 16 and scored["nudged"]["scale"] == 1e-4
     # The 3D page shows the best controller on the run's task, with the score the command it names gives.
     page = (run / "view.html").read_text(encoding="utf-8")
     data = json.loads(re.search(r'<script type="application/json" id="snakejax-data">(.*?)</script>', page, re.S)[1])

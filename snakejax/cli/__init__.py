@@ -25,6 +25,7 @@ COMMANDS = {
     "train": ("snakejax.cli.train", "learn a gait with batched simulated annealing (the main job)"),
     "animate": ("snakejax.cli.animate", "render the gait GIF of a controller (preset or JSON file)"),
     "view": ("snakejax.cli.view", "write an interactive 3D view of a gait: one self-contained HTML page"),
+    "sweep": ("snakejax.cli.sweep", "grid or random sweeps of training plans on a Dask cluster"),
 }
 
 ERRORS = (OSError, ValueError, FloatingPointError)

@@ -1,11 +1,17 @@
 """``snakejax evaluate``: score one controller with the original's objective.
 
+    snakejax evaluate RUN_DIR [--nudges K] [--json]
     snakejax evaluate [--controller] lee2009|PATH.json [--slope S] [--friction MU] [--dt DT]
         [--terrain flat|slope|bumps --bump-height H --bump-width W --terrain-seed S --terrains K]
         [--heading DEG] [--body solid|permeable] [--march-time S --max-pause S --cycles N]
         [--nudges K [--nudge-scale 1e-6] [--nudge-seed 0] [--model-ranges shipped|none|name=lo:hi,...]] [--json]
 
-Prints the score and diagnostics; with ``--json``, exactly one JSON object on stdout with
+A ``snakejax train`` run folder is re-scored with the run's own plan (its ``config.json``): the
+best controller's nominal score and its mean over the same fresh nudged copies the run re-scored
+it on, which reproduces the expected speed ``train`` printed to the last bit (``--nudges K``
+scores K other copies instead); no other scoring option applies to it.
+
+For a controller, prints the score and diagnostics; with ``--json``, exactly one JSON object on stdout with
 the keys ``controller, terrain, slope, friction, dt, n_steps, score, speed,
 body_lengths_per_s, distance, time, max_roll_deg, lateral_drift, heading_error_deg,
 pause_bend_deg, fell, blew_up, completed, physics, task, differs_from_file`` (speed in length units/s, drift in length units,
@@ -32,6 +38,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import pathlib
 
 import numpy as np
 
@@ -89,7 +96,10 @@ def run(args: argparse.Namespace) -> int:
     from ..task.evaluate import as_records
     from ..task.objective import ObjectiveConfig, horizon_steps
 
-    saved = resolve_controller(controller_from_args(args))
+    target = controller_from_args(args)
+    if pathlib.Path(target).is_dir():
+        return _rescore_run(args, pathlib.Path(target))
+    saved = resolve_controller(target)
     if args.body is not None:
         saved = dataclasses.replace(saved, spec=saved.spec.with_body(args.body))
     if not math.isfinite(args.dt):
@@ -225,6 +235,39 @@ def run(args: argparse.Namespace) -> int:
             print(f"nudged ×{nd['count']} ({nd['scale']:g}{models})  mean {nd['mean']:.4g} ± {nd['std']:.3g}  median "
                   f"{nd['median']:.4g}  range [{nd['min']:.4g}, {nd['max']:.4g}]  fell {nd['fell']}, blew up {nd['blew_up']}")
     return 1 if result["blew_up"] else 0
+
+
+_RUN_ONLY = ("controller", "controller_option", "json", "nudges")
+
+
+def _rescore_run(args: argparse.Namespace, run: pathlib.Path) -> int:
+    """``snakejax evaluate RUN_DIR``: the run's closing re-score, with the run's plan."""
+    add_arguments(parser := argparse.ArgumentParser(add_help=False))
+    defaults = vars(parser.parse_args([run.as_posix()]))
+    given = [k for k, v in vars(args).items() if k in defaults and k not in _RUN_ONLY and v != defaults[k]]
+    if given:
+        flags = ", ".join("--" + k.replace("_", "-") for k in given)
+        raise ValueError(f"{run} is a run folder, re-scored with the run's own plan (its config.json): "
+                         f"{flags} cannot change it (score {run / 'best_controller.json'} to use them)")
+    from ..task.distributed import current
+    from ..train import TrainConfig, rescore_run
+
+    if args.nudges < 0:
+        raise ValueError(f"--nudges must be >= 0, got {args.nudges}")
+    config = TrainConfig.from_json(run / "config.json")
+    expected = rescore_run(run, copies=args.nudges or (config.rescore or 16))
+    if not current().is_main:
+        return 0
+    if args.json:
+        print(json.dumps({"run_dir": str(run), "controller": str(run / "best_controller.json"), "expected": expected}))
+    elif expected.get("valid_copies"):
+        print(f"run folder {run}: the best controller, re-scored with the run's plan")
+        print(f"expected speed (fresh re-score, {expected['valid_copies']}/{expected['copies']} nudged copies): "
+              f"{expected['mean']:.4f} ± {expected['se']:.3f} length units/s (std {expected['std']:.3f}; "
+              f"nominal {expected['nominal']:.4f})")
+    else:
+        print(f"run folder {run}: no nudged copy could be scored (all blew up); nominal {expected['nominal']:.4f}")
+    return 0
 
 
 def _mean_record(recs: list[dict]) -> dict:

@@ -156,15 +156,22 @@ def run(args) -> int:
     print("wrote:")
     for path in summary["artifacts"]:
         print(f"  {path}")
-    print("measure the speed to expect from the best controller (16 nudged copies):")
+    print("re-score the best with the run's plan (the same copies: the same expected speed, to the last bit):")
+    print(f"  snakejax evaluate {summary['run_dir']}")
+    print("score the controller file on the run's task, on other copies (add flags to change the task):")
     print(f"  {evaluate_command(summary['best_controller'], summary['config'])}")
     print(f"note: {ARTIFACTS_NOTE}.")
     return 0
 
 
 def evaluate_command(controller: str, config: dict, nudges: int = 16) -> str:
-    """The ``snakejax evaluate`` command that scores ``controller`` on the run's ground."""
-    parts = ["snakejax", "evaluate", str(controller), "--nudges", str(nudges)]
+    """The ``snakejax evaluate`` command that scores ``controller`` on the run's task (ground,
+    friction, dt, heading, gait timing) with ``nudges`` copies at the run's nudge scale and model
+    ranges."""
+    parts = ["snakejax", "evaluate", str(controller), "--nudges", str(nudges),
+             "--nudge-scale", plain(config["replica_noise"])]
+    if config.get("model_ranges", "none") != "none":
+        parts += ["--model-ranges", str(config["model_ranges"])]
     if config["slope"] != 0.0:
         parts += ["--slope", plain(config["slope"])]
     if config["terrain"] == "bumps":
@@ -172,7 +179,8 @@ def evaluate_command(controller: str, config: dict, nudges: int = 16) -> str:
         for key in ("bump_height", "bump_width", "bump_density", "terrain_seed", "terrains"):
             if config[key] != TRAIN[key]:
                 parts += [f"--{key.replace('_', '-')}", plain(config[key])]
-    for key, flag in (("friction", "--friction"), ("dt", "--dt"), ("heading_deg", "--heading")):
+    for key, flag in (("friction", "--friction"), ("dt", "--dt"), ("heading_deg", "--heading"),
+                      ("march_time", "--march-time"), ("max_pause", "--max-pause"), ("n_cycles", "--cycles")):
         if config[key] != TRAIN[key]:
             parts += [flag, plain(config[key])]
     return " ".join(parts)
