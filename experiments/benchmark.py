@@ -142,15 +142,14 @@ def engine_gradient_cost(api, batch, dtype, dt, modes=("reverse_checkpointed",))
 def kernel_rollout(batch, dtype, n_steps, dt, threads, mode="forward"):
     """The fused CPU kernel (:mod:`snakejax.kernel`) on the objective's own rollout (random
     controllers, default gait): ``mode="forward"`` the rollout kernel, ``"reverse"`` the
-    value-and-gradient kernel (:func:`snakejax.task.gradients.kernel_pair`: blocks of
-    :data:`~snakejax.task.gradients.KERNEL_CHECKPOINT` steps or none, each step re-linearised).
+    value-and-gradient kernel (:func:`snakejax.engine.gradients.kernel_pair`: blocks of
+    :data:`~snakejax.engine.gradients.KERNEL_CHECKPOINT` steps or none, each step re-linearised).
     Called directly (no XLA dispatch); best of 3 after a warm-up call.  Reverse rows also
     record ``tape_mib_full_horizon``: the per-thread buffers (:meth:`Kernel.tape_bytes`) one
     thread holds over the original's whole horizon (3 march/pause cycles); a call holds that
     once per thread, whatever the batch."""
+    from snakejax.engine import fused, gradients
     from snakejax.kernel import build
-    from snakejax.task import evaluate as ev
-    from snakejax.task import gradients
 
     layout = sj.ControllerLayout()
     config = sj.ObjectiveConfig()
@@ -167,7 +166,7 @@ def kernel_rollout(batch, dtype, n_steps, dt, threads, mode="forward"):
         runs = -(-n_steps // k)
         work = runs * k
     build_s = time.perf_counter() - t0
-    args = ev.kernel_lanes(thetas, thetas.dtype)
+    args = fused.kernel_lanes(thetas, thetas.dtype)
     shared = [np.asarray(x) for x in pair.shared]
     if mode == "reverse":  # exact: the kernel's own list of per-thread buffers
         full = -(-sj.horizon_steps(config, dt) // k)

@@ -41,16 +41,16 @@ def kernel_row(spec, layout, thetas, n_steps, dt, threads, workload, body):
     import jax.numpy as jnp
 
     import snakejax as sj
+    from snakejax.engine import fused
     from snakejax.kernel import build
-    from snakejax.task import evaluate as ev
 
     f = jnp.dtype("float32")
     t0 = time.perf_counter()
-    avals, leaves = ev._ground_avals(sj.Plane(0.0), sj.ContactParams(), f)
-    kern = ev.kernel_evaluator(spec, layout, sj.ObjectiveConfig(), f.name, avals)
+    avals, leaves = fused.ground_avals_of(sj.Plane(0.0), sj.ContactParams(), f)
+    kern = fused.kernel_evaluator(spec, layout, sj.ObjectiveConfig(), f.name, avals)
     build_s = time.perf_counter() - t0
     B = thetas.shape[0]
-    args = ev.kernel_lanes(thetas, np.float32)
+    args = fused.kernel_lanes(thetas, np.float32)
     shared = [np.asarray(x) for x in leaves] + [np.asarray(dt, np.float32)]
     _, wall, cpu = common.time_kernel(kern, args, shared, n_steps, threads)
     return dict(engine="kernel", workload=workload, body=body, threads=threads, batch=B, n_steps=n_steps,

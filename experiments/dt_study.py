@@ -6,7 +6,7 @@ For six gaits — the ``lee2009`` preset, a hand-made travelling wave (tent weig
 sine, each muscle lagging the one before by ``2π/3``), the shipped muscle gaits
 ``docs/controllers/default_seed0.json`` and ``robust_seed1.json`` and the shipped trained
 travelling waves ``wave_flat_seed1.json`` and ``slope02_wave_seed1.json`` — the scored rollout
-(:func:`snakejax.task.evaluate.evaluate_trajectory`: the evaluation's own step loop, the
+(:func:`snakejax.engine.evaluate.evaluate_trajectory`: the evaluation's own step loop, the
 original's objective) is recorded at every step and read every 10 ms at dt = 2 ms (the
 earlier default), 1 ms, 0.5 ms (``snakejax.DEFAULT_DT``, chosen by this study), 0.25 ms and
 0.125 ms, and each centre-of-mass path ``p(t) = com(t) − com(0)`` (3D,
@@ -94,7 +94,7 @@ def com_path(name, dt, dtype, config):
     import numpy as np
 
     from snakejax import center_of_mass
-    from snakejax.task.evaluate import evaluate_trajectory
+    from snakejax.engine.evaluate import evaluate_trajectory
 
     params, layout, spec = gait_params(name)
     t0 = time.perf_counter()

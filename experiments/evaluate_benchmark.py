@@ -1,10 +1,10 @@
-"""Time :func:`snakejax.task.evaluate.evaluate` on a batch of random controllers.
+"""Time :func:`snakejax.engine.evaluate.evaluate` on a batch of random controllers.
 
     python experiments/evaluate_benchmark.py [--batch 256] [--chunk 16] [--dt 2e-3] [--x64]
 
 Prints one JSON object: the compile time of the chunk function (ahead-of-time
-``lower().compile()``, the very program :func:`~snakejax.task.evaluate.evaluate` runs: the
-chunk of :func:`~snakejax.task.evaluate.default_chunk`, fast math where the chunk is
+``lower().compile()``, the very program :func:`~snakejax.engine.evaluate.evaluate` runs: the
+chunk of :func:`~snakejax.engine.xla.default_chunk`, fast math where the chunk is
 lane-safe), the wall time of a first and a second :func:`evaluate` call (each on
 a fresh random batch; the second reuses the compiled function), the per-worm-step cost and a
 summary of the scores.
@@ -20,8 +20,8 @@ import time
 def main() -> None:
     p = argparse.ArgumentParser()
     p.add_argument("--batch", type=int, default=256)
-    p.add_argument("--chunk", type=int, default=None, help="default: snakejax.task.evaluate.default_chunk(batch)")
-    p.add_argument("--dt", type=float, default=None, help="default: snakejax.task.evaluate.DEFAULT_DT")
+    p.add_argument("--chunk", type=int, default=None, help="default: snakejax.engine.xla.default_chunk(batch)")
+    p.add_argument("--dt", type=float, default=None, help="default: snakejax.engine.evaluate.DEFAULT_DT")
     p.add_argument("--slope", type=float, default=0.0)
     p.add_argument("--x64", action="store_true")
     args = p.parse_args()
@@ -34,11 +34,12 @@ def main() -> None:
     import numpy as np
 
     from snakejax.control.controller import ControllerLayout
+    from snakejax.engine.evaluate import DEFAULT_DT, evaluate
+    from snakejax.engine.xla import compiled_evaluator, default_chunk
     from snakejax.model.spec import WormSpec
     from snakejax.model.system import ContactParams
     from snakejax.model.terrain import Plane as sj_Plane
     from snakejax.physics import algebra
-    from snakejax.task.evaluate import DEFAULT_DT, compiled_evaluator, default_chunk, evaluate
     from snakejax.task.objective import ObjectiveConfig, horizon_steps
 
     dt = DEFAULT_DT if args.dt is None else args.dt

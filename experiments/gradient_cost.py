@@ -10,7 +10,7 @@ program (the unit a budget in simulated steps is counted in) and XLA's temporary
 size from ``jit(...).lower(...).compile().memory_analysis()``.
 
 Writes ``cost.json`` (every record, the machine, and the chosen default) and ``cost.md``
-(a table).  The default gradient mode in :mod:`snakejax.task.gradients` is the cheaper one
+(a table).  The default gradient mode in :mod:`snakejax.engine.gradients` is the cheaper one
 here; the budgets of ``experiments/gradient_vs_annealing.py`` charge a gradient at the
 ratio that script re-measures on its own machine.
 """

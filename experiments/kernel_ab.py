@@ -31,15 +31,15 @@ def measure(batch: int) -> dict:
     import numpy as np
 
     import snakejax as sj
+    from snakejax.engine import fused
     from snakejax.kernel import build
-    from snakejax.task import evaluate as ev
 
     spec, cfg = sj.WormSpec(), sj.ObjectiveConfig()
     lay = sj.ControllerLayout(n_muscles=spec.n_muscles)
-    avals, leaves = ev._ground_avals(sj.Plane(0.0), sj.ContactParams(), jnp.dtype("float32"))
-    kern = ev.kernel_evaluator(spec, lay, cfg, "float32", avals)
+    avals, leaves = fused.ground_avals_of(sj.Plane(0.0), sj.ContactParams(), jnp.dtype("float32"))
+    kern = fused.kernel_evaluator(spec, lay, cfg, "float32", avals)
     th = np.asarray(lay.sample(jax.random.PRNGKey(0), (batch,)), np.float32)
-    lanes = ev.kernel_lanes(th, np.float32)
+    lanes = fused.kernel_lanes(th, np.float32)
     shared = [np.asarray(x) for x in leaves] + [np.float32(sj.DEFAULT_DT)]
     n = sj.horizon_steps(cfg, sj.DEFAULT_DT)
     out, wall, cpu = common.time_kernel(kern, lanes, shared, n, threads=1)

@@ -28,7 +28,7 @@ def main() -> None:
 
     from snakejax.control.controller import lee2009
     from snakejax.control.gait import GaitConfig
-    from snakejax.task.evaluate import DEFAULT_DT, evaluate
+    from snakejax.engine.evaluate import DEFAULT_DT, evaluate
     from snakejax.task.objective import ObjectiveConfig
 
     dt = DEFAULT_DT if args.dt is None else args.dt

@@ -338,7 +338,7 @@ def snakejax_scores(controllers, copies, objective, log=print) -> dict:
     """snakejax's scores of the same copies, default settings (dt 2 ms, float32):
     label → dict(score, fell, blew_up) arrays."""
     from snakejax import evaluate
-    from snakejax.task.evaluate import DEFAULT_DT
+    from snakejax.engine.evaluate import DEFAULT_DT
 
     out = {}
     for label, saved in controllers:

@@ -41,8 +41,8 @@ def main(argv=None):
     args = ap.parse_args(argv)
     common.setup_jax()
     import snakejax as sj
+    from snakejax.engine.evaluate import evaluate_trajectory
     from snakejax.task import solidity
-    from snakejax.task.evaluate import evaluate_trajectory
 
     out = pathlib.Path(args.out)
     out.mkdir(parents=True, exist_ok=True)

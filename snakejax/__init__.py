@@ -18,9 +18,11 @@ elementwise per candidate.  Read top-down, one stage a module:
 * :mod:`snakejax.kernel` — the fused CPU kernel: the scored rollout (and its
   value-and-gradient) lowered from its jaxpr to C++ over SIMD lanes, built on first use,
   called through ``jax.ffi``; ``evaluate`` runs it (pure-JAX fallback).
-* :mod:`snakejax.task` — the original's objective (monitor, outcome, score), batched
-  evaluation in fixed chunks, sharding over devices, gradients, chaos diagnostics, the
-  solidity audit.
+* :mod:`snakejax.task` — the original's objective (monitor, outcome, score), the gait's
+  phases, chaos diagnostics, the solidity audit.
+* :mod:`snakejax.engine` — the one place that runs a batch: it chooses the fused kernel or the
+  JAX engine, splits the batch into chunks, devices and processes, and checks the inputs at the
+  boundary (``evaluate``, ``evaluate_trajectory``, ``gradients``).
 * :mod:`snakejax.witness` — the outside engines (MuJoCo, ODE) driven by the task's own gait
   code and scored by its objective.
 * :mod:`snakejax.search` — problems, budgets and results, restart / Metropolis annealing
@@ -97,10 +99,10 @@ _EXPORTS: dict[str, tuple[str, str | None]] = {
     "Problem": ("search.problem", "Problem"),
     "Result": ("search.problem", "Result"),
     "chaos": ("task.chaos", None),
-    "gradients": ("task.gradients", None),
-    "sharding": ("task.sharding", None),
-    "evaluate": ("task.evaluate", "evaluate"),
-    "rollout_value_and_grad": ("task.gradients", "rollout_value_and_grad"),
+    "gradients": ("engine.gradients", None),
+    "sharding": ("engine.sharding", None),
+    "evaluate": ("engine.evaluate", "evaluate"),
+    "rollout_value_and_grad": ("engine.gradients", "rollout_value_and_grad"),
     "ObjectiveConfig": ("task.objective", "ObjectiveConfig"),
     "Outcome": ("task.objective", "Outcome"),
     "horizon_steps": ("task.objective", "horizon_steps"),
@@ -116,6 +118,9 @@ if TYPE_CHECKING:  # the names, for type checkers and editors
     from .control.controller import ControllerLayout, TentController, lee2009, tent_basis
     from .control.files import SavedController, load_controller, resolve_controller, save_controller
     from .control.gait import GaitConfig, MarchPause
+    from .engine import gradients, sharding
+    from .engine.evaluate import evaluate
+    from .engine.gradients import rollout_value_and_grad
     from .model.spec import WormSpec
     from .model.state import State, broadcast_state, check_state
     from .model.system import ContactParams, SelfContact, System, make_system
@@ -128,16 +133,14 @@ if TYPE_CHECKING:  # the names, for type checkers and editors
     from .search import anneal, optimize, smoothing
     from .search.ledger import Ledger
     from .search.problem import CostModel, Problem, Result
-    from .task import chaos, gradients, sharding
-    from .task.evaluate import evaluate
-    from .task.gradients import rollout_value_and_grad
+    from .task import chaos
     from .task.objective import ObjectiveConfig, Outcome, horizon_steps, rollout
     from .train import TrainConfig
     from .viz.view import show as show_view
     from .viz.view import write_view
 
 
-_STAGES = ("model", "physics", "control", "kernel", "task", "witness", "search", "viz", "run", "cli")
+_STAGES = ("model", "physics", "control", "kernel", "task", "engine", "witness", "search", "viz", "run", "cli")
 
 
 def __getattr__(name: str):

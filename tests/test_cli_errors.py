@@ -55,11 +55,11 @@ def test_version(capsys):
 def test_help_defaults_equal_their_sources():
     from snakejax.cli import defaults
     from snakejax.control.controller import PRESETS
+    from snakejax.engine import evaluate
     from snakejax.model import terrain
     from snakejax.model.system import ContactParams
     from snakejax.physics.simulate import DEFAULT_DT
     from snakejax.search.anneal import ALL_STRATEGIES
-    from snakejax.task import evaluate
     from snakejax.train import AGGREGATES, FAMILIES, TrainConfig
 
     assert defaults.TRAIN == dataclasses.asdict(TrainConfig())
@@ -158,7 +158,8 @@ def test_implausible_slope_is_refused_naming_slope_and_friction(tmp_path, capsys
     assert not out.exists()  # refused before any work
 
 
-@pytest.mark.parametrize("flag,value", [("--dt", "-1"), ("--population", "0"), ("--cycles", "0"),
+@pytest.mark.parametrize("flag,value", [("--dt", "-1"), ("--dt", "10"), ("--population", "0"),
+                                        ("--population", "1000000000"), ("--cycles", "0"),
                                         ("--replica-noise", "-1"), ("--cooling", "2")])
 def test_config_errors_name_the_flag_typed(flag, value, tmp_path, capsys):
     """A value the config (or the annealing schedule) refuses is reported under its flag, before any output."""
@@ -166,3 +167,8 @@ def test_config_errors_name_the_flag_typed(flag, value, tmp_path, capsys):
     line = _one_error(capsys, ["train", flag, value, "--out", str(out)], "train")
     assert line.startswith(f"snakejax train: error: {flag} ") and value.lstrip("-") in line, line
     assert "Config." not in line and not out.exists()
+
+
+def test_more_nudges_than_fit_are_refused(capsys):
+    line = _one_error(capsys, ["evaluate", "lee2009", "--nudges", "1000000000"], "evaluate")
+    assert "--nudges must be in [0, 1,048,576], got 1000000000" in line

@@ -215,8 +215,8 @@ def test_kernel_matches_jax_engine_on_the_solid_worm():
     every joint, so random controllers curl it onto itself: outcomes within 1e-9, and
     self-collision changes them."""
     from snakejax.control.controller import ControllerLayout
+    from snakejax.engine import evaluate as ev
     from snakejax.kernel import build
-    from snakejax.task import evaluate as ev
 
     if not build.enabled() or build.compiler() is None:
         pytest.skip("no fused kernel here (SNAKEJAX_KERNEL=0 or no C++ compiler)")

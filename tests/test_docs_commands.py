@@ -1,7 +1,7 @@
 """Every shell command quoted in the docs still works as written.
 
-The commands are taken from README.md, experiments/README.md and the notebooks (markdown
-cells, and ``!``/``%`` lines of code cells): lines of ```` ```bash ````/``sh``/``console``
+The commands are taken from README.md, the pages of docs/, experiments/README.md and the
+notebooks (markdown cells, and ``!``/``%`` lines of code cells): lines of ```` ```bash ````/``sh``/``console``
 fences and inline ``code`` spans that start with ``snakejax``, ``python -m snakejax``,
 ``python experiments/…``, ``python -m pytest`` or ``pip install`` (after any ``VAR=value``
 prefix).  Each is checked without doing its work:
@@ -41,11 +41,13 @@ from snakejax.cli import COMMANDS, build_parser
 from snakejax.cli.defaults import PRESETS
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
-DOCS = [ROOT / "README.md", ROOT / "experiments" / "README.md", *sorted((ROOT / "notebooks").glob("*.ipynb"))]
+DOCS = [ROOT / "README.md", *sorted((ROOT / "docs").glob("*.md")), ROOT / "experiments" / "README.md",
+        *sorted((ROOT / "notebooks").glob("*.ipynb"))]
+ERROR_TABLE = ROOT / "docs" / "cli.md"  # the bad-input table (README.md links to it)
 STARTS = ("snakejax", "python -m snakejax", "python experiments/", "python -m pytest", "pip install")
 FENCES = ("bash", "sh", "console", "shell")
 # Names the docs use as placeholders, and the one file the error table names because it is missing.
-PLACEHOLDER = re.compile(r"^(?:[A-Z][A-Z_]*(?:\.json)?|PATH\.json|CONTROLLER\.json|RUN/\S+|C|X|<\w+>)$")
+PLACEHOLDER = re.compile(r"^(?:[A-Z][A-Z_]*(?:\.json)?|PATH\.json|CONTROLLER\.json|[A-Z][A-Z_]*/\S+|C|X|<\w+>)$")
 EXPECTED_MISSING = {"missing.json"}
 
 
@@ -73,7 +75,10 @@ def _command_start(cmd: str) -> str | None:
     """The command with any ``VAR=value`` prefix dropped, if it is one of ours, else None."""
     body = re.sub(r"^(?:[A-Z_][A-Z0-9_]*=\S*\s+)+", "", cmd)
     if body.startswith("…") or body.startswith("..."):
-        return body
+        # a continuation ("… --flag X") of the previous command; "… some words …" is elided prose
+        return body if body.lstrip(".…").lstrip().startswith(("-", "[")) else None
+    if re.match(r"snakejax(?: \S+)?: error:", body):  # the CLI's error line, quoted
+        return None
     if body in ("snakejax", "python"):  # the package's or the tool's name, not a command
         return None
     return body if any(body == s or body.startswith(s + " ") or (s.endswith("/") and body.startswith(s))
@@ -303,7 +308,8 @@ def test_experiment_command_parses(q, capsys):
         if e.code not in (0, None):
             pytest.fail(f"{q!r}: {argv[1]} rejects it: {err[-1] if err else e}")
         return
-    for spec in getattr(ns, "controller", None) or []:  # --controller [LABEL=]PATH, repeatable
+    specs = getattr(ns, "controller", None) or []
+    for spec in [specs] if isinstance(specs, str) else specs:  # --controller [LABEL=]PATH, repeatable or one
         path = spec.split("=", 1)[-1]
         if not path.startswith("runs/"):  # runs/ is what the quoted training commands write
             _check_controller(q, path)
@@ -351,11 +357,12 @@ def test_a_stale_command_is_reported_with_file_and_line(tmp_path, capsys):
 
 
 def _error_table():
-    """(quoted, message) of each row of the README's bad-input table whose input is one
-    concrete command (no placeholder) and whose message is one code span."""
+    """(quoted, message) of each row of the bad-input table (:data:`ERROR_TABLE`, under a
+    "What happens on bad input" heading of any level) whose input is one concrete command (no
+    placeholder) and whose message is one code span."""
     rows, inside = [], False
-    for i, line in enumerate((ROOT / "README.md").read_text().splitlines(), 1):
-        if line.startswith("### What happens on bad input"):
+    for i, line in enumerate(ERROR_TABLE.read_text().splitlines(), 1):
+        if re.match(r"#+ What happens on bad input", line):
             inside = True
         elif inside and line.startswith("#"):
             break
@@ -365,7 +372,7 @@ def _error_table():
         cmds = re.findall(r"`([^`]+)`", cells[0].replace("\\|", "|"))
         msgs = re.findall(r"`([^`]+)`", cells[1].replace("\\|", "|"))
         if len(cmds) == 1 and len(msgs) == 1 and not _is_synopsis(cmds[0]):
-            rows.append((Quoted(ROOT / "README.md", i, cmds[0]), msgs[0]))
+            rows.append((Quoted(ERROR_TABLE, i, cmds[0]), msgs[0]))
     return rows
 
 
@@ -378,7 +385,7 @@ def test_the_error_table_is_found():
 
 @pytest.mark.parametrize("q,message", ERRORS, ids=[_id(q) for q, _ in ERRORS])
 def test_error_table_commands_print_their_message(q, message, capsys, tmp_path, monkeypatch):
-    """The README's bad-input commands stop with exit 2 and the message it quotes ("…" stands
+    """The bad-input table's commands stop with exit 2 and the message it quotes ("…" stands
     for any text), before any rollout."""
     from snakejax.cli import main
 
@@ -387,7 +394,7 @@ def test_error_table_commands_print_their_message(q, message, capsys, tmp_path, 
     assert main(_argv(q)[1:]) == 2, f"{q!r}: did not stop with exit status 2"
     err = capsys.readouterr().err
     pattern = ".*".join(re.escape(part.strip()) for part in message.split("…"))
-    assert re.search(pattern, err), f"{q!r}: the README says {message!r}, the CLI says {err.strip()!r}"
+    assert re.search(pattern, err), f"{q!r}: the docs say {message!r}, the CLI says {err.strip()!r}"
 
 
 @pytest.mark.slow

@@ -9,7 +9,8 @@ import pytest
 import snakejax as sj
 from snakejax.control.controller import ControllerLayout, lee2009
 from snakejax.control.gait import GaitConfig
-from snakejax.task.evaluate import DEFAULT_DT, as_records, compiled_evaluator, evaluate
+from snakejax.engine.evaluate import DEFAULT_DT, as_records, evaluate
+from snakejax.engine.xla import compiled_evaluator
 from snakejax.task.objective import ObjectiveConfig, Outcome
 
 SHORT = ObjectiveConfig(gait=GaitConfig(march_time=0.4, max_pause=0.2), n_cycles=1)
@@ -54,8 +55,8 @@ def test_result_independent_of_batch_size_and_position(dtype):
 
 
 def test_default_chunk_grows_with_the_batch_without_changing_bits():
+    from snakejax.engine.xla import CHUNKS, default_chunk
     from snakejax.physics.algebra import fast_math_safe
-    from snakejax.task.evaluate import CHUNKS, default_chunk
 
     assert [default_chunk(b) for b in (1, 64, 65, 300, 5000)] == [64, 64, 256, 1024, 1024]
     assert default_chunk(100, n_devices=2) == 128
@@ -155,3 +156,15 @@ def test_an_array_slope_is_refused_by_name():
     """``evaluate(..., slope=array)`` is not numpy's "truth value ambiguous" but a named error."""
     with pytest.raises(ValueError, match=r"Plane.slope must be a scalar, got shape \(2,\)"):
         evaluate(sj.lee2009(), slope=np.array([0.0, 0.1]), n_steps=10)
+
+
+def test_a_loaded_controller_file_is_evaluated_as_is():
+    """What ``load_controller`` returns, ``evaluate`` takes: its parameters on its own worm and layout."""
+    import pathlib
+
+    import snakejax as sj
+
+    saved = sj.load_controller(pathlib.Path(__file__).parents[1] / "docs" / "controllers" / "wave_flat_seed1.json")
+    a = evaluate(saved, config=SHORT)
+    b = evaluate(saved.params, spec=saved.spec, layout=saved.layout, config=SHORT)
+    assert float(a.score) == float(b.score) and np.shape(a.score) == ()

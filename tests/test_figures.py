@@ -10,7 +10,8 @@ import pytest
 from snakejax.control.controller import ControllerLayout, lee2009
 from snakejax.control.gait import GaitConfig
 from snakejax.model.spec import WormSpec
-from snakejax.task.objective import GaitPhases, ObjectiveConfig, gait_phases
+from snakejax.task.objective import ObjectiveConfig
+from snakejax.task.phases import GaitPhases, gait_phases
 from snakejax.viz.figures import scored_gait
 from snakejax.viz.render import PAUSE_COLOR, gait_figure
 

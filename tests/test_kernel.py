@@ -13,9 +13,10 @@ from jax import lax
 
 import snakejax as sj
 from snakejax.control.controller import ControllerLayout, lee2009
+from snakejax.engine import evaluate as ev
+from snakejax.engine import fused
 from snakejax.kernel import build, codegen
 from snakejax.kernel import rollout as kr
-from snakejax.task import evaluate as ev
 
 needs_kernel = pytest.mark.skipif(not build.enabled() or build.compiler() is None,
                                   reason="kernel disabled (SNAKEJAX_KERNEL=0) or no C++ compiler")
@@ -135,8 +136,8 @@ def grad_problem():
     for the gradient and ledger tests below."""
     import sys
 
+    from snakejax.engine.ground import ground_system
     from snakejax.search.ledger import Ledger
-    from snakejax.task.evaluate import ground_system
 
     sys.path.insert(0, os.path.join(os.path.dirname(__file__), "..", "experiments"))
     from engine_ab import short_objective
@@ -161,7 +162,7 @@ def test_programs_differing_only_in_numbers_share_one_library(grad_problem):
     runs = []
     for kp in (base.gait.kp, 0.8 * base.gait.kp):
         cfg = dataclasses.replace(base, gait=dataclasses.replace(base.gait, kp=kp))
-        kern, _ = ev._kernel_for("kernel", spec, LAYOUT, cfg, jnp.dtype("float64"), sj.Plane(0.05), sj.ContactParams())
+        kern, _ = fused.kernel_for("kernel", spec, LAYOUT, cfg, jnp.dtype("float64"), sj.Plane(0.05), sj.ContactParams())
         runs.append((kern, np.asarray(ev.evaluate(th, config=cfg, engine="kernel", **kw).distance)))
     j = ev.evaluate(th, config=cfg, engine="jax", **kw)
     np.testing.assert_allclose(runs[1][1], np.asarray(j.distance), rtol=0, atol=1e-9)
@@ -181,9 +182,9 @@ def test_lanes_are_independent_of_batch_position_size_and_threads():
     perm = np.random.default_rng(0).permutation(len(th))
     permuted = ev.evaluate(th[perm], n_steps=300, dtype="float32", engine="kernel")
     part = ev.evaluate(th[5:18], n_steps=300, dtype="float32", engine="kernel")
-    kern, shared = ev._kernel_for("kernel", sj.WormSpec(), LAYOUT, sj.ObjectiveConfig(), jnp.dtype("float32"),
+    kern, shared = fused.kernel_for("kernel", sj.WormSpec(), LAYOUT, sj.ObjectiveConfig(), jnp.dtype("float32"),
                                   sj.Plane(0.0), sj.ContactParams())
-    args = ev.kernel_lanes(th, np.float32)
+    args = fused.kernel_lanes(th, np.float32)
     shared = [np.asarray(x) for x in shared] + [np.float32(sj.DEFAULT_DT)]
     one = kern.numpy(args, shared, 300, threads=1)
     three = kern.numpy(args, shared, 300, threads=3)
@@ -244,7 +245,7 @@ def test_missing_compiler_warns_once_and_falls_back(monkeypatch, tmp_path):
     monkeypatch.setenv("SNAKEJAX_CACHE", str(tmp_path / "cache"))
     monkeypatch.delenv("SNAKEJAX_KERNEL", raising=False)
     monkeypatch.setattr(build, "_warned", set())
-    ev.kernel_evaluator.cache_clear()  # no kernel in memory, none in the empty cache folder
+    fused.kernel_evaluator.cache_clear()  # no kernel in memory, none in the empty cache folder
     # The compiler is looked for before any code is generated (seconds of tracing and lowering).
     monkeypatch.setattr(kr, "generate", lambda *a, **k: pytest.fail("kernel code generated without a compiler"))
     th, kw = _thetas(PARITY_BATCH, seed=1), PARITY  # the JAX program is the parity test's
@@ -256,7 +257,7 @@ def test_missing_compiler_warns_once_and_falls_back(monkeypatch, tmp_path):
         with pytest.raises(build.KernelUnavailable, match="no C\\+\\+ compiler"):
             ev.evaluate(th, engine="kernel", **kw)
     finally:
-        ev.kernel_evaluator.cache_clear()
+        fused.kernel_evaluator.cache_clear()
 
 
 @needs_kernel
@@ -280,7 +281,7 @@ def test_gradient_kernel_matches_jax_and_finite_differences(grad_problem):
     through the JAX ledger) in float64 and agrees with central differences where the rollout
     is smooth; its value is the rollout kernel's, bit for bit.  A 4-segment worm keeps the
     build short."""
-    from snakejax.task.gradients import kernel_objective
+    from snakejax.engine.gradients import kernel_objective
 
     cfg, spec, _, _, reference = grad_problem
     fobj = kernel_objective(spec=spec, config=cfg, dtype="float64", slope=0.05, dt=DT)
@@ -297,7 +298,7 @@ def test_gradient_kernel_matches_jax_and_finite_differences(grad_problem):
     np.testing.assert_allclose(value, surrogate, rtol=0, atol=1e-10)
     np.testing.assert_allclose(grad, g_jax, rtol=1e-8, atol=1e-8 * np.abs(g_jax).max())
     checked = 0
-    for j in (0, 3, 10):  # weights (the period has kinks, see snakejax.task.gradients)
+    for j in (0, 3, 10):  # weights (the period has kinks, see snakejax.engine.gradients)
         fd = {}
         for h in (1e-5, 1e-6):
             e = np.zeros(LAYOUT.n_params)

@@ -1,6 +1,6 @@
 """The package's layout is its data path: each stage imports only the stages before it.
 
-model → physics → control → kernel → task → witness → search → viz → run → train → cli (``kernel``
+model → physics → control → kernel → task → engine → witness → search → viz → run → train → cli (``kernel``
 compiles the engine's jaxprs; the task stage calls it; ``witness`` scores the task's objective in
 outside engines).  An import from a later stage
 ("an arrow back up") would let physics depend on, say, the objective, and is a defect.
@@ -12,7 +12,7 @@ import pathlib
 import snakejax
 
 PKG = pathlib.Path(snakejax.__file__).parent
-ORDER = ["model", "physics", "control", "kernel", "task", "witness", "search", "viz", "run", "train", "cli"]
+ORDER = ["model", "physics", "control", "kernel", "task", "engine", "witness", "search", "viz", "run", "train", "cli"]
 
 
 def _stage(module: str) -> str | None:
@@ -60,4 +60,14 @@ def test_one_engine():
     assert not (PKG / "soa.py").exists() and not (PKG / "physics" / "soa.py").exists()
     assert not (PKG / "physics" / "spatial.py").exists() and not (PKG / "integrate.py").exists()
     stages = {p.parent.name for p in PKG.rglob("*.py") if p.parent != PKG}
-    assert stages == {"model", "physics", "control", "kernel", "task", "witness", "search", "viz", "run", "cli"}
+    assert stages == {"model", "physics", "control", "kernel", "task", "engine", "witness", "search", "viz", "run", "cli"}
+
+
+def test_every_module_imports():
+    """Every module of the package imports (a moved module leaves no dangling import behind)."""
+    import importlib
+    import pkgutil
+
+    for m in pkgutil.walk_packages(snakejax.__path__, "snakejax."):
+        if not m.name.endswith("__main__"):
+            importlib.import_module(m.name)

@@ -14,8 +14,8 @@ import numpy as np
 import pytest
 
 from snakejax.cli import main
-from snakejax.task import distributed as dist
-from snakejax.task.distributed import SINGLE, Exchange, PeerFailed, Processes
+from snakejax.engine import distributed as dist
+from snakejax.engine.distributed import SINGLE, Exchange, PeerFailed, Processes
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 ENV = {**os.environ, "MPLBACKEND": "Agg", "PYTHONPATH": os.pathsep.join([str(ROOT), os.environ.get("PYTHONPATH", "")])}
@@ -65,7 +65,7 @@ def _fake_eval(theta, **kw):
 def test_fake_one_process_goes_through_share_pad_gather():
     """One process, the whole share/pad/gather path: the engine's bits unchanged."""
     from snakejax import lee2009
-    from snakejax.task.evaluate import evaluate
+    from snakejax.engine.evaluate import evaluate
 
     theta = np.tile(np.asarray(lee2009(), np.float64), (3, 1))
     theta[1, 0] *= 1.01
@@ -246,7 +246,7 @@ def test_cli_bad_process_flags_are_one_line(tmp_path, capsys, monkeypatch, comma
 _KV_SCRIPT = """
 import json, sys
 import numpy as np
-from snakejax.task import distributed as dist
+from snakejax.engine import distributed as dist
 procs = dist.initialize(dist.resolve(sys.argv[1], 2, int(sys.argv[2])))
 theta = np.random.default_rng(0).standard_normal((5, 3))
 def ev(t, **kw):

@@ -53,7 +53,7 @@ SCRIPT = textwrap.dedent(
                                   atol=1e-14, equal_nan=True))
                  for k in ("score", "speed", "time", "max_roll", "fell", "completed"))
     # snakejax.evaluate splits each chunk over the devices by itself: same bits as one device.
-    from snakejax.task.evaluate import evaluate
+    from snakejax.engine.evaluate import evaluate
     # (A different program than evaluate's own, so compared to rounding in float64.)
     th16 = np.asarray(layout.sample(jax.random.PRNGKey(2), (16,), jnp.float64))
     e_got = evaluate(th16, spec=spec, config=cfg, dtype=jnp.float64, chunk_size=16)

@@ -331,8 +331,8 @@ def test_animate_cli_renders_a_gif(tmp_path, capsys):
 def test_the_recorded_motion_is_the_scored_one():
     from snakejax.control.controller import lee2009
     from snakejax.control.gait import GaitConfig
+    from snakejax.engine.evaluate import evaluate, evaluate_trajectory
     from snakejax.physics.simulate import DEFAULT_DT
-    from snakejax.task.evaluate import evaluate, evaluate_trajectory
     from snakejax.task.objective import ObjectiveConfig
 
     cfg = ObjectiveConfig(gait=GaitConfig(march_time=0.6, max_pause=0.3), n_cycles=2)

@@ -6,9 +6,9 @@ import numpy as np
 import pytest
 
 import snakejax as sj
+from snakejax.engine import evaluate as ev
 from snakejax.kernel import build
 from snakejax.model.variation import NAMED_RANGES, SHIPPED_RANGES, ModelRanges, ModelVariation, check_factors
-from snakejax.task import evaluate as ev
 
 needs_kernel = pytest.mark.skipif(not build.enabled() or build.compiler() is None,
                                   reason="the fused kernel is disabled or has no C++ compiler")

@@ -135,7 +135,7 @@ def test_page_is_one_offline_file_of_compact_data(pages):
 def test_data_is_the_scored_rollout(pages):
     """Frames, poses and the final centre of mass equal an independent recording of the rollout."""
     from snakejax import center_of_mass, forward_kinematics, resolve_controller
-    from snakejax.task.evaluate import evaluate_trajectory
+    from snakejax.engine.evaluate import evaluate_trajectory
 
     lee = resolve_controller("lee2009")
     n = math.ceil(SECONDS / DT / STRIDE) * STRIDE

@@ -259,7 +259,7 @@ def transfer_scores(per_seed, spec, layout, quick, dt, log):
     optimum transfer?).  Adds ``original_score`` to each ``per_seed`` entry; returns the label."""
     import numpy as np
 
-    from snakejax.task.evaluate import evaluate
+    from snakejax.engine.evaluate import evaluate
 
     label, cfg = original_objective(quick)
     names = [m for m in per_seed if len(per_seed[m]["best_theta"])]
@@ -285,7 +285,7 @@ def slice_diagnostics(ctx, theta, log):
     import numpy as np
 
     from snakejax import chaos
-    from snakejax.task.evaluate import evaluate
+    from snakejax.engine.evaluate import evaluate
 
     s = ctx.settings
     rng = np.random.default_rng(4)

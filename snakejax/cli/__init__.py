@@ -47,7 +47,7 @@ def version() -> str:
 
 def _use_host_devices(n: int) -> None:
     """Split the CPU into ``n`` XLA host devices (one core each) before jax starts, so that
-    batched evaluation shards its candidates over them (:mod:`snakejax.task.sharding`)."""
+    batched evaluation shards its candidates over them (:mod:`snakejax.engine.sharding`)."""
     if n < 1:
         raise ValueError(f"--devices must be >= 1, got {n}")
     if n == 1:
@@ -107,7 +107,7 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     args = build_parser().parse_args(argv)
     module = importlib.import_module(COMMANDS[args.command][0])
-    from ..task.distributed import joined
+    from ..engine.distributed import joined
 
     try:
         with joined(args):  # a multi-process run (train, evaluate): --coordinator ..., or the environment

@@ -6,7 +6,7 @@ they agree, so a changed source fails a test instead of a help text going stale.
 
 from __future__ import annotations
 
-DEFAULT_DT = 5e-4  # snakejax.physics.simulate.DEFAULT_DT (= snakejax.task.evaluate.DEFAULT_DT)
+DEFAULT_DT = 5e-4  # snakejax.physics.simulate.DEFAULT_DT (= snakejax.engine.evaluate.DEFAULT_DT)
 FRICTION = 1.0  # snakejax.model.system.ContactParams().friction
 STIFFNESS = 5.0e3  # snakejax.model.system.ContactParams().stiffness
 SHIPPED_RANGES = "stiffness=0.02:1,damping=0.5:1.5,friction=0.7:1.3,mass=0.8:1.2,torque=0.8:1.2"  # model.variation

@@ -54,6 +54,9 @@ from .options import (
     terrain_label,
 )
 
+MAX_NUDGES = 2**20
+"""Most nudged copies one ``snakejax evaluate`` scores (they are held in memory at once)."""
+
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     add_controller_argument(parser)
@@ -80,7 +83,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="run every nudged copy in its own model drawn from these ranges ('shipped', 'none' or "
                              "name=lo:hi,... over stiffness, damping, friction, mass, torque; default none)")
     parser.add_argument("--json", action="store_true", help="print one JSON object instead of text")
-    from ..task.distributed import add_arguments as add_process_arguments
+    from ..engine.distributed import add_arguments as add_process_arguments
 
     add_process_arguments(parser)
 
@@ -90,10 +93,10 @@ def run(args: argparse.Namespace) -> int:
     import sys
 
     from ..control.files import physics_changes, physics_record, resolve_controller, task_record
+    from ..engine.distributed import current
+    from ..engine.distributed import shared_evaluate as evaluate  # each process scores its share
+    from ..engine.evaluate import as_records
     from ..model.system import ContactParams
-    from ..task.distributed import current
-    from ..task.distributed import shared_evaluate as evaluate  # each process scores its share
-    from ..task.evaluate import as_records
     from ..task.objective import ObjectiveConfig, horizon_steps
 
     target = controller_from_args(args)
@@ -109,8 +112,8 @@ def run(args: argparse.Namespace) -> int:
         raise ValueError(f"--dt must be positive, got {plain(args.dt)}")
     if args.friction is not None and not (math.isfinite(args.friction) and args.friction >= 0):
         raise ValueError(f"--friction must be finite and >= 0, got {plain(args.friction)}")
-    if args.nudges < 0:
-        raise ValueError(f"--nudges must be >= 0, got {args.nudges}")
+    if not 0 <= args.nudges <= MAX_NUDGES:
+        raise ValueError(f"--nudges must be in [0, {MAX_NUDGES:,}], got {args.nudges}")
     if not (math.isfinite(args.nudge_scale) and args.nudge_scale > 0):
         raise ValueError(f"--nudge-scale must be positive and finite, got {plain(args.nudge_scale)}")
     if args.stiffness is not None and not (math.isfinite(args.stiffness) and args.stiffness > 0):
@@ -249,11 +252,11 @@ def _rescore_run(args: argparse.Namespace, run: pathlib.Path) -> int:
         flags = ", ".join("--" + k.replace("_", "-") for k in given)
         raise ValueError(f"{run} is a run folder, re-scored with the run's own plan (its config.json): "
                          f"{flags} cannot change it (score {run / 'best_controller.json'} to use them)")
-    from ..task.distributed import current
+    from ..engine.distributed import current
     from ..train import TrainConfig, rescore_run
 
-    if args.nudges < 0:
-        raise ValueError(f"--nudges must be >= 0, got {args.nudges}")
+    if not 0 <= args.nudges <= MAX_NUDGES:
+        raise ValueError(f"--nudges must be in [0, {MAX_NUDGES:,}], got {args.nudges}")
     config = TrainConfig.from_json(run / "config.json")
     expected = rescore_run(run, copies=args.nudges or (config.rescore or 16))
     if not current().is_main:

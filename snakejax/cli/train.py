@@ -114,7 +114,7 @@ def add_arguments(p):
                    help="continue a run folder with its own settings (default: start a new run)")
     p.add_argument("--no-figures", action="store_true", help="skip figures and the GIF")
     p.add_argument("--json", action="store_true", help="print a final JSON object instead of progress and a summary")
-    from ..task.distributed import add_arguments as add_process_arguments
+    from ..engine.distributed import add_arguments as add_process_arguments
 
     add_process_arguments(p)
 
@@ -135,7 +135,7 @@ def run(args) -> int:
         raise KeyboardInterrupt(f"continue with: snakejax train --resume {out}") from None
     except ValueError as e:  # e.g. the annealing schedule's own checks, made when the run starts
         raise ValueError(_as_flag(str(e))) from None
-    from ..task.distributed import current
+    from ..engine.distributed import current
 
     if not current().is_main:  # a multi-process run: process 0 prints
         return 0

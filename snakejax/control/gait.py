@@ -27,7 +27,7 @@ Switching (``GaitConfig.switching``):
 
 Default: ``pause="constant"``, ``switching="hard"`` — the original's gait, so the default
 objective is the original's and the ``lee2009`` preset is scored under the kind of pause it
-was learned with.  The PD pause settles more reliably (the README gives the measured
+was learned with.  The PD pause settles more reliably (docs/results.md gives the measured
 fractions); the constant law keeps the joints chattering around its dead band.  Use ``pause="pd"`` for
 reliable straightening, and together with ``switching="smooth"`` for gradients (the
 smooth constant law ``tanh(q/straight_tol)`` is a stiff, undamped high-gain law).  With

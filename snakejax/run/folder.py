@@ -19,7 +19,7 @@ except ImportError:  # not POSIX: run folders are not locked
     fcntl = None
 
 
-from ..task import distributed
+from ..engine import distributed
 
 
 def temporary_name(path) -> pathlib.Path:

@@ -30,7 +30,7 @@ import time
 import numpy as np
 
 from ..control.files import controller_to_dict
-from ..task import distributed
+from ..engine import distributed
 from .checkpoint import load_checkpoint, save_checkpoint, write_history
 from .folder import check_run_folder, lock_run_folder, write_atomic
 from .plan import TrainConfig, _scalar

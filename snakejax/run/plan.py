@@ -29,11 +29,16 @@ from ..model.spec import BODIES, WormSpec, yaw_joints_of
 from ..model.system import ContactParams
 from ..model.terrain import BUMP_DENSITY, BUMP_HEIGHT, BUMP_WIDTH, make_terrain
 from ..model.variation import ModelRanges
+from ..physics.simulate import DEFAULT_DT
 from ..search import anneal
-from ..task.evaluate import DEFAULT_DT
 from ..task.objective import ObjectiveConfig
 from .folder import write_atomic
 
+MAX_DT = 5e-3
+"""The longest step a run may take (s): the ground's penalty springs (k = 5000 per point) need
+several steps per oscillation; beyond it rollouts blow up."""
+MAX_ROLLOUTS = 2**20
+"""Most rollouts an iteration may score (population × replicas × terrains × slopes)."""
 AGGREGATES = ("mean", "min")
 FAMILIES = ("muscles", "joints", "wave", "pitch-wave")
 """Controller families (``--family``): the original's 3 muscles × N tents + T; one muscle per
@@ -197,6 +202,14 @@ class TrainConfig:
         object.__setattr__(self, "model_ranges", self.ranges().text())  # canonical text, checked
         if self.body not in BODIES:
             raise ValueError(f"body must be one of {list(BODIES)}, got {self.body!r}")
+        if self.dt > MAX_DT:
+            raise ValueError(f"dt {self.dt:g} s is too long: the ground's contact springs need dt <= {MAX_DT:g} s "
+                             "(a longer step blows the simulation up)")
+        rollouts = self.population * self.replicas * self.terrains * len(self.slopes)
+        if rollouts > MAX_ROLLOUTS:
+            raise ValueError(f"population {self.population} × replicas {self.replicas} × terrains {self.terrains} × "
+                             f"slopes {len(self.slopes)} = {rollouts:,} rollouts an iteration; at most "
+                             f"{MAX_ROLLOUTS:,} fit in memory")
         if self.body == "solid" and self.dt > 1e-3:
             raise ValueError(f"dt {self.dt:g} s is too long for the solid body's stiff stops: use dt <= 0.001")
         if self.family not in FAMILIES:

@@ -28,6 +28,7 @@ across seeds of each value's mean over the other fields).
 
 from __future__ import annotations
 
+import contextlib
 import csv
 import dataclasses
 import hashlib
@@ -36,6 +37,7 @@ import itertools
 import json
 import math
 import pathlib
+import sys
 import time
 from collections.abc import Callable, Sequence
 
@@ -366,6 +368,26 @@ class SweepResult:
     files: list[str]
 
 
+@contextlib.contextmanager
+def _workers_skip_main():
+    """While the local cluster lives, its worker processes (started by ``spawn``, also when one
+    is restarted after a death) do not re-run the calling script: ``spawn`` re-imports
+    ``__main__`` from its ``__file__`` or ``__spec__``, so a script without an ``if __name__ ==
+    "__main__":`` guard would run again in every worker.  The points' function lives in this
+    module, so the workers need nothing of ``__main__``; both attributes come back afterwards."""
+    main = sys.modules.get("__main__")
+    saved = {k: main.__dict__[k] for k in ("__file__", "__spec__") if main is not None and k in main.__dict__}
+    try:
+        if main is not None:
+            main.__dict__.pop("__file__", None)
+            if "__spec__" in saved:
+                main.__spec__ = None
+        yield
+    finally:
+        if main is not None:
+            main.__dict__.update(saved)
+
+
 def _client(scheduler: str | None, workers: int, threads: int):
     from distributed import Client, LocalCluster
 
@@ -416,7 +438,10 @@ def sweep(plan: SweepPlan, out, *, metric: str = "expected", scheduler: str | No
     if todo:
         own = client is None
         cluster = None
+        quiet = contextlib.ExitStack()
         if own:
+            if scheduler is None:
+                quiet.enter_context(_workers_skip_main())
             client, cluster = _client(scheduler, workers, threads)
         try:
             from distributed import as_completed
@@ -443,6 +468,7 @@ def sweep(plan: SweepPlan, out, *, metric: str = "expected", scheduler: str | No
                 client.close()
                 if cluster is not None:
                     cluster.close()
+            quiet.close()
     done_rows = [r for r in rows if r is not None]
     write_table(out / "sweep.csv", done_rows, swept)
     files.append(str(out / "sweep.csv"))

@@ -14,9 +14,9 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from ..engine import distributed
 from ..model.spec import WormSpec
 from ..search import anneal
-from ..task import distributed
 from ..task.objective import horizon_steps
 from .plan import TrainConfig
 

@@ -1,48 +1,58 @@
-"""Evolution strategies from evosax behind the annealing ask/tell interface.
+"""Evolution strategies from evosax behind the ask/tell interface: :class:`EvosaxStrategy`.
 
-:class:`EvosaxStrategy` wraps one evosax algorithm (``evosax.algorithms``, its own ``init`` /
-``ask`` / ``tell``) as a :class:`~snakejax.search.anneal.Strategy`, so ``snakejax train
---strategy cma-es`` runs on the same loop, budget counter (simulated steps), checkpoints and
-best-so-far bookkeeping as the original's annealing.
+The one adapter of evosax in snakejax.  :class:`EvosaxStrategy` wraps an evosax algorithm
+(``evosax.algorithms``, its own ``init`` / ``ask`` / ``tell``) as a
+:class:`~snakejax.search.ask_tell.Strategy`, so an evolution strategy runs on the same loop,
+budget counter, checkpoints and best-so-far bookkeeping as annealing: ``snakejax train
+--strategy cma-es|snes`` (the table :data:`snakejax.search.anneal.STRATEGIES`) and the optimizer
+study's :func:`~snakejax.search.optimize.evosax_es` both drive it.
 
-* The search runs in box-normalised coordinates ``u = (x − lower) / (upper − lower)``: every
-  dimension has side 1, so one initial step size ``sigma0`` (:class:`AnnealConfig.sigma0
-  <snakejax.search.anneal.AnnealConfig>`, a fraction of each box side) fits weights and
-  period alike.  The distribution's mean starts at the box centre, or at a warm start.
-* Candidates are projected onto the box (clipped) before they are scored, and the evosax
-  state is told the projected points (the "repair" boundary handling): the distribution
-  learns from what was evaluated.  The mean is clipped back into the box after each update.
+* Coordinates (``box_units``): by default the search runs in box-normalised coordinates
+  ``u = (x − lower) / (upper − lower)``, where every dimension has side 1, so one initial step
+  size ``sigma0`` (:class:`AnnealConfig.sigma0 <snakejax.search.ask_tell.AnnealConfig>`, a
+  fraction of each box side) fits weights and period alike; ``box_units=False`` searches the
+  parameters themselves (``sigma0`` in their units).  The distribution's mean starts at the
+  box centre, or at a warm start.
+* Bounds (``repair``): by default candidates are projected onto the box (clipped) before
+  ``ask`` returns them, the evosax state is told the projected points (the distribution
+  learns from what was evaluated), and the mean is clipped back into the box after each
+  update.  ``repair=False`` returns the candidates as drawn — they may lie outside the box,
+  and the caller scores their projection — and tells evosax those.
 * evosax minimises; the fitness told is ``−score``, and invalid or non-finite scores are told
   as the worst finite value of the population plus one (rank-based shaping only sees order).
-* ``ask`` must not change the algorithm's state in a key-dependent way, because our
-  interface returns only the population: ``tell`` recomputes the ask-side update (CMA-ES's
-  eigendecomposition) from the state alone.  :data:`ALGORITHMS` lists the algorithms for
-  which this holds.
+* ``ask`` must not change the algorithm's state in a key-dependent way, because the interface
+  returns only the population: ``tell`` recomputes the ask-side update (CMA-ES's
+  eigendecomposition) from the state alone.  :data:`ALGORITHMS` lists the evosax algorithms
+  for which this holds.
+* The evosax state lives in :attr:`AnnealState.extra <snakejax.search.ask_tell.AnnealState>`,
+  its floats in the bounds' dtype and every leaf strongly typed, so a checkpointed state
+  resumes bit for bit.
 
-evosax is an optional dependency (``pip install 'snakejax[evo]'``); asking for one of these
+evosax is an optional dependency (``pip install 'snakejax[evo]'``); building one of these
 strategies without it raises an ``ImportError`` naming the extra.
 """
 
 from __future__ import annotations
 
-from typing import Any
+import functools
+from typing import Any, Callable
 
 import equinox as eqx
 import jax
 import jax.numpy as jnp
 
-from .anneal import AnnealConfig, AnnealState, Strategy, _check_told, _clean, _keep_best
+from .ask_tell import AnnealConfig, AnnealState, Strategy, _check_told, _clean, _keep_best
 
-ALGORITHMS: dict[str, str] = {"cma-es": "CMA_ES", "snes": "SNES"}
-"""``--strategy`` name → evosax algorithm class.  Both leave the state unchanged in ``ask``
+ALGORITHMS = ("CMA_ES", "SNES", "Open_ES")
+"""The evosax algorithm classes the adapter runs: each leaves the state unchanged in ``ask``
 except for key-independent parts (CMA-ES's eigendecomposition of C)."""
 
 
 def evosax_available() -> bool:
-    """Whether the optional dependency evosax imports."""
+    """Whether the optional dependency evosax imports (``pip install 'snakejax[evo]'``)."""
     try:
-        import evosax  # noqa: F401
-    except ImportError:
+        import evosax.algorithms  # noqa: F401
+    except Exception:
         return False
     return True
 
@@ -62,51 +72,83 @@ def _canonical(tree, dtype):
 class EvosaxStrategy(Strategy):
     """An evosax algorithm over the box ``[lower, upper]``, maximising the score.
 
-    The evosax state lives in :attr:`AnnealState.extra`; ``best_params`` / ``best_score``
-    keep the best candidate *scored* (not the distribution's mean), as for annealing.
+    Args:
+        algorithm: the evosax class, one of :data:`ALGORITHMS`.
+        lower, upper: the box, (D,) each; start: an optional warm start (D,) inside it.
+        population: K, candidates per iteration (the algorithm's shapes are static).
+        box_units: search box-normalised coordinates (default) or the parameters' own.
+        repair: project candidates onto the box before they are scored and told (default),
+            or return and tell them as drawn (see the module doc).
+        fixed_params: evaluate the algorithm's default parameters once, here (``True``), or
+            inside every traced call (``False``, the default).  The two can differ in the
+            last bit (inside a trace XLA computes them when it compiles), and so can the runs.
+        **options: keyword arguments of the evosax class (e.g. ``Open_ES``'s ``optimizer``
+            and ``std_schedule``).  Where the algorithm has an ``std_init`` parameter it is
+            the config's ``sigma0``.
+
+    ``best_params`` / ``best_score`` keep the best candidate *scored* (not the distribution's
+    mean), as for annealing; ``r`` reports the mean step size.
     """
 
-    name: str = eqx.field(static=True)
+    algorithm_name: str = eqx.field(static=True)
     population: int = eqx.field(static=True)
+    box_units: bool = eqx.field(static=True)
+    repair: bool = eqx.field(static=True)
     algorithm: Any = eqx.field(static=True)
+    params: Any = None
 
-    def __init__(self, name: str, lower, upper, population: int, start=None):
-        if name not in ALGORITHMS:
-            raise ValueError(f"evosax strategy must be one of {sorted(ALGORITHMS)}, got {name!r}")
+    def __init__(self, algorithm: str, lower, upper, population: int, start=None, *, box_units: bool = True,
+                 repair: bool = True, fixed_params: bool = False, **options):
+        if algorithm not in ALGORITHMS:
+            raise ValueError(f"evosax algorithm must be one of {list(ALGORITHMS)}, got {algorithm!r}")
         if not evosax_available():
-            raise ImportError(f"strategy {name!r} needs evosax: pip install 'snakejax[evo]'")
+            raise ImportError(f"evosax's {algorithm} needs evosax: pip install 'snakejax[evo]'")
         import evosax.algorithms as algorithms
 
         self.lower, self.upper, self.start = lower, upper, start  # converted and checked by Strategy's fields
-        self.name, self.population = name, int(population)
-        if self.population < 4:
-            raise ValueError(f"strategy {name!r} needs a population of at least 4, got {self.population}")
+        self.algorithm_name, self.population = algorithm, int(population)
+        self.box_units, self.repair = bool(box_units), bool(repair)
+        if self.population < 2 or (algorithm == "Open_ES" and self.population % 2):
+            raise ValueError(f"evosax's {algorithm} needs a population of at least 2"
+                             f"{' (even)' if algorithm == 'Open_ES' else ''}, got {self.population}")
         solution = jnp.zeros(self.lower.shape, self.lower.dtype)
-        self.algorithm = getattr(algorithms, ALGORITHMS[name])(population_size=self.population, solution=solution)
+        self.algorithm = getattr(algorithms, algorithm)(population_size=self.population, solution=solution, **options)
+        self.params = self.algorithm.default_params if fixed_params else None
 
     def _params(self, config: AnnealConfig):
-        p = self.algorithm.default_params
-        return p.replace(std_init=jnp.asarray(config.sigma0, self.lower.dtype))
+        p = self.algorithm.default_params if self.params is None else self.params
+        if hasattr(p, "std_init"):
+            p = p.replace(std_init=jnp.asarray(config.sigma0, self.lower.dtype))
+        return p
 
-    def _to_box(self, u):
-        return self.lower + (self.upper - self.lower) * jnp.clip(u, 0.0, 1.0)
+    def _to_params(self, u):
+        """Search coordinates → the parameters (projected onto the box when repairing)."""
+        if self.box_units:
+            return self.lower + (self.upper - self.lower) * (jnp.clip(u, 0.0, 1.0) if self.repair else u)
+        return jnp.clip(u, self.lower, self.upper) if self.repair else u
 
-    def _from_box(self, x):
-        return (x - self.lower) / (self.upper - self.lower)
+    def _from_params(self, x):
+        return (x - self.lower) / (self.upper - self.lower) if self.box_units else x
+
+    def _clip_mean(self, mean):
+        return jnp.clip(mean, 0.0, 1.0) if self.box_units else jnp.clip(mean, self.lower, self.upper)
 
     def init(self, key, config: AnnealConfig) -> AnnealState:
         K, f = config.population, self.lower.dtype
         if K != self.population:
             raise ValueError(f"strategy built for population {self.population}, config has {K}")
         k_start, k_es = jax.random.split(key)
-        centre = jnp.full(self.lower.shape, 0.5, f) if self.start is None else self._from_box(self.start)
+        if self.start is not None:
+            centre = self._from_params(self.start)
+        else:
+            centre = jnp.full(self.lower.shape, 0.5, f) if self.box_units else (self.lower + self.upper) / 2
         inner = _canonical(self.algorithm.init(k_es, centre, self._params(config)), f)
         return eqx.tree_at(lambda st: (st.r, st.temperature, st.extra), super().init(k_start, config),
                            (jnp.asarray(config.sigma0, f), jnp.asarray(0.0, f), inner), is_leaf=lambda x: x is None)
 
     def ask(self, key, state: AnnealState, config: AnnealConfig):
         u, _ = self.algorithm.ask(key, state.extra, self._params(config))
-        return self._to_box(u.astype(self.lower.dtype))
+        return self._to_params(u.astype(self.lower.dtype))
 
     def tell(self, key, state: AnnealState, population, scores, valid, config: AnnealConfig) -> AnnealState:
         _check_told(population, scores, valid, config)
@@ -117,8 +159,10 @@ class EvosaxStrategy(Strategy):
         fitness = jnp.where(jnp.isfinite(s), -s, -worst + 1.0)
         # the ask-side update (key independent for ALGORITHMS), then the evosax tell
         _, inner = self.algorithm.ask(key, state.extra, params)
-        inner, _ = self.algorithm.tell(key, self._from_box(population), fitness, inner, params)
-        inner = _canonical(inner.replace(mean=jnp.clip(inner.mean, 0.0, 1.0)), self.lower.dtype)
+        inner, _ = self.algorithm.tell(key, self._from_params(population), fitness, inner, params)
+        if self.repair:
+            inner = inner.replace(mean=self._clip_mean(inner.mean))
+        inner = _canonical(inner, self.lower.dtype)
         best_params, best_score = _keep_best(state, population, s)
         return AnnealState(
             best_params=best_params,
@@ -131,3 +175,11 @@ class EvosaxStrategy(Strategy):
             evaluations=state.evaluations + population.shape[0],
             extra=inner,
         )
+
+
+def evosax_strategy(algorithm: str) -> Callable[..., EvosaxStrategy]:
+    """The factory ``(lower, upper, population, start=None, **options) → EvosaxStrategy`` of
+    the evosax ``algorithm`` (an entry of :data:`snakejax.search.anneal.STRATEGIES`)."""
+    if algorithm not in ALGORITHMS:
+        raise ValueError(f"evosax algorithm must be one of {list(ALGORITHMS)}, got {algorithm!r}")
+    return functools.partial(EvosaxStrategy, algorithm)

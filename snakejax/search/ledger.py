@@ -4,7 +4,7 @@ Comparing a dozen optimizers fairly needs (i) the same objective for all, (ii) e
 accounting of what each spent, and (iii) no per-optimizer recompilation of the rollout
 (each compile of a rollout program takes tens of seconds on a CPU).  :class:`Ledger`
 compiles two batched programs once — the rollout's value and its value-and-gradient (in
-:mod:`snakejax.task.gradients`' mode) on fixed-size chunks — and exposes the objective to the
+:mod:`snakejax.engine.gradients`' mode) on fixed-size chunks — and exposes the objective to the
 optimizer libraries as a JAX function, :meth:`Ledger.problem`'s loss, that calls them
 through ``jax.pure_callback`` (batched over ``vmap`` with ``vmap_method="broadcast_all"``)
 and has a ``jax.custom_vjp`` whose forward rule fetches value and gradient together.  Every
@@ -35,8 +35,8 @@ import jax.numpy as jnp
 import numpy as np
 
 from ..control.controller import ControllerLayout
+from ..engine import gradients
 from ..physics import algebra as al
-from ..task import gradients
 from ..task.objective import ObjectiveConfig, rollout
 from .problem import CostModel, Problem
 
@@ -53,12 +53,12 @@ class Ledger:
         layout, config: controller layout and objective settings.
         chunk: rows per compiled call (a call of M rows runs ceil(M/chunk) chunks, the last
             padded; padding is not charged).
-        mode: gradient mode (:data:`snakejax.task.gradients.MODES`).
+        mode: gradient mode (:data:`snakejax.engine.gradients.MODES`).
         checkpoint_every: reverse mode's block length (``"auto"``: √n).
         gradient_factor: charge of a value-and-gradient in forward passes (default: the
-            measured :data:`snakejax.task.gradients.REVERSE_COST` / ``FORWARD_COST``; see
+            measured :data:`snakejax.engine.gradients.REVERSE_COST` / ``FORWARD_COST``; see
             :meth:`measure_gradient_factor`).
-        engine: ``"auto"`` (default: the fused kernel, :func:`snakejax.task.gradients.system_kernels`,
+        engine: ``"auto"`` (default: the fused kernel, :func:`snakejax.engine.gradients.system_kernels`,
             where it runs this system in reverse mode, else the JAX engine), ``"kernel"`` or
             ``"jax"``.  The kernel evaluates every row of a call at once (no chunks);
             :attr:`engine` says which one runs.

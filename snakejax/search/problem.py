@@ -20,7 +20,7 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, ArrayLike, Float, Int
 
-from ..task import gradients
+from ..engine import gradients
 from . import smoothing
 
 
@@ -61,7 +61,7 @@ class Problem(eqx.Module):
         cost: the :class:`CostModel`.
         samples: rollouts behind one call of ``loss`` (n for a smoothed loss, else 1).
         mode: how the gradient wrappers differentiate ``loss``: ``"reverse"`` or
-            ``"forward"`` (:func:`snakejax.task.gradients.value_and_grad`).
+            ``"forward"`` (:func:`snakejax.engine.gradients.value_and_grad`).
     """
 
     loss: Callable = eqx.field(static=True)

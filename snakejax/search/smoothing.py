@@ -1,7 +1,7 @@
 """The Gaussian-smoothed objective F_σ(x) = E_ε[f(x + σ·s⊙ε)], ε ~ N(0, I), and its gradient.
 
 Over long horizons the rollout is chaotic: f is differentiable but its gradient is huge and
-changes on scales far below any useful step (:mod:`snakejax.task.gradients`).  Smoothing
+changes on scales far below any useful step (:mod:`snakejax.engine.gradients`).  Smoothing
 replaces f by its average over a Gaussian neighbourhood of per-coordinate width ``σ·s``
 (``scale`` s, e.g. the controller box's sides so that σ is a fraction of each range).
 F_σ is smooth for any f, and its gradient has two unbiased Monte-Carlo estimators:
@@ -138,7 +138,7 @@ def first_order(
         sigma: smoothing width, in units of ``scale``.
         scale: per-coordinate unit of the noise (scalar or (P,)).
         value_and_grad: ``(P,) -> (value, (P,) grad)``, e.g. a forward-mode or checkpointed
-            gradient from :mod:`snakejax.task.gradients`.
+            gradient from :mod:`snakejax.engine.gradients`.
 
     Returns:
         :class:`Estimate` with the n per-sample gradients as ``terms``.

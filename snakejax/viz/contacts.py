@@ -60,7 +60,7 @@ class Contacts(NamedTuple):
 
 def contact_forces(system: System, states: State) -> Contacts:
     """The ground and segment–segment normal forces of ``states`` (a :class:`State` of batch
-    shape (T,), e.g. the frames of :func:`snakejax.task.evaluate.evaluate_trajectory`)."""
+    shape (T,), e.g. the frames of :func:`snakejax.engine.evaluate.evaluate_trajectory`)."""
     if len(states.batch_shape) != 1:
         raise ValueError(f"contact_forces takes states with one time axis, got batch shape {states.batch_shape}")
     prm = Params(system, 1)

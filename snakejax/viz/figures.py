@@ -10,11 +10,12 @@ import jax.numpy as jnp
 import numpy as np
 
 from ..control.controller import ControllerLayout
+from ..engine.evaluate import evaluate_trajectory
 from ..model.spec import WormSpec
 from ..model.terrain import Terrain
 from ..physics.simulate import DEFAULT_DT
-from ..task.evaluate import evaluate_trajectory
-from ..task.objective import GaitPhases, ObjectiveConfig, gait_phases
+from ..task.objective import ObjectiveConfig
+from ..task.phases import GaitPhases, gait_phases
 from .render import _mpl, gait_figure, save_gif
 
 
@@ -80,7 +81,7 @@ class ScoredGait(NamedTuple):
         states: the frames, one every ``frame_dt`` (a :class:`~snakejax.model.state.State`
             whose batch axis is time).
         frame_dt: the frames' spacing (s), a multiple of the step.
-        phases: the march/pause phases of every step (:class:`~snakejax.task.objective.GaitPhases`).
+        phases: the march/pause phases of every step (:class:`~snakejax.task.phases.GaitPhases`).
     """
 
     system: object
@@ -96,10 +97,10 @@ def scored_gait(theta, layout: ControllerLayout, spec: WormSpec, objective: Obje
 
     ``terrain`` is a :class:`~snakejax.model.terrain.Terrain` or a plane's slope ratio.
 
-    Runs :func:`snakejax.task.evaluate.evaluate_trajectory`, i.e. the evaluation's own batched
+    Runs :func:`snakejax.engine.evaluate.evaluate_trajectory`, i.e. the evaluation's own batched
     step loop, so the picture is the rollout that produced the score (a re-simulation
     compiled differently would, through the chaos, end elsewhere).  The states are recorded
-    at every step, so that :func:`~snakejax.task.objective.gait_phases` replays the gait's
+    at every step, so that :func:`~snakejax.task.phases.gait_phases` replays the gait's
     switching exactly (each pause ends at a step, when the body is straight or on the
     timer); the frames are every ``round(frame_dt / dt)``-th of them.
     """

@@ -75,7 +75,7 @@ PAUSE_COLOR = "0.88"
 
 
 def shade_phases(ax, phases, legend: bool = True):
-    """Shade the pauses of ``phases`` (:class:`~snakejax.task.objective.GaitPhases`) on a time
+    """Shade the pauses of ``phases`` (:class:`~snakejax.task.phases.GaitPhases`) on a time
     axis in light grey, mark the end of the scored window, and put march / pause in the legend.
 
     Each pause is one ``axvspan`` (its ``gid`` is ``"pause"``, the window's end line's
@@ -103,8 +103,8 @@ def gait_figure(system: System, states, path=None, n_snapshots: int = 6, title: 
     """Side-view snapshots (stacked vertically, earliest on top) and COM advance vs time.
 
     ``states`` is a :class:`State` whose batch axis is time (the frames of
-    :func:`snakejax.task.evaluate.evaluate_trajectory`, or :func:`snakejax.model.state.frames`
-    of a trajectory's records).  With ``phases`` (:class:`~snakejax.task.objective.GaitPhases`
+    :func:`snakejax.engine.evaluate.evaluate_trajectory`, or :func:`snakejax.model.state.frames`
+    of a trajectory's records).  With ``phases`` (:class:`~snakejax.task.phases.GaitPhases`
     of the same rollout, e.g. from :func:`snakejax.viz.figures.scored_gait`) the advance panel
     shades the pauses (:func:`shade_phases`); with ``outcome`` (its
     :class:`~snakejax.task.objective.Outcome`) the panel's title gives the scored window's

@@ -2,7 +2,7 @@
 
 :func:`write_view` runs a controller on its own task (terrain, slope, heading and gait timing
 from the controller file's ``task`` record, or a run folder's ``config.json``) through
-:func:`snakejax.task.evaluate.evaluate_trajectory`, the evaluation's own step loop, so the
+:func:`snakejax.engine.evaluate.evaluate_trajectory`, the evaluation's own step loop, so the
 page shows the motion that was scored and its score equals ``snakejax evaluate``'s under the
 same settings.  :func:`show` returns the same page for Jupyter (an ``<iframe srcdoc>``).
 
@@ -34,11 +34,12 @@ import jax.numpy as jnp
 import numpy as np
 
 from ..control.files import SavedController
+from ..engine.evaluate import as_records, evaluate_trajectory
 from ..model.terrain import Plane, Terrain
 from ..physics.kinematics import forward_kinematics
 from ..physics.quantities import center_of_mass
-from ..task.evaluate import as_records, evaluate_trajectory
-from ..task.objective import ObjectiveConfig, gait_phases, horizon_steps
+from ..task.objective import ObjectiveConfig, horizon_steps
+from ..task.phases import gait_phases
 from .contacts import contact_forces
 from .scene import Scene, evaluate_command, load_source, scene_for
 
@@ -58,7 +59,7 @@ COLORS = {"main": "#2f6fdf", "copy": "#2f6fdf", "compare": "#e8751a"}
 class Rollout(NamedTuple):
     """One worm's recorded motion at the page's frame rate (numpy).
 
-    Attributes: ``system``; ``outcome`` (:func:`~snakejax.task.evaluate.as_records` dict, the
+    Attributes: ``system``; ``outcome`` (:func:`~snakejax.engine.evaluate.as_records` dict, the
     score); ``frames`` (a :class:`~snakejax.model.state.State` of batch (F,)); ``phase`` (F,)
     uint8, 1 marching, 0 pausing, 2 holding the pause after the scored window; ``cycle`` (F,)
     int, the current cycle (1-based; 0 before the first march)."""

@@ -84,7 +84,7 @@ def witness_evaluate(
     if n_steps < 1:
         raise ValueError(f"n_steps must be a positive integer, got {n_steps}")
 
-    from ..task.evaluate import ground_system  # the same System snakejax scores with
+    from ..engine.ground import ground_system  # the same System snakejax scores with
 
     f = jnp.result_type(float)
     system = ground_system(spec, ContactParams(friction=friction), terrain, f)

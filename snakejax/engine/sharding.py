@@ -16,7 +16,7 @@ On one CPU host, ``XLA_FLAGS=--xla_force_host_platform_device_count=N`` (set bef
 imported) makes N host devices, one thread each, which is how the SoA engine uses several
 cores (a single XLA:CPU program runs its elementwise loops on one thread).
 
-Multi-host use (several processes or machines) is :mod:`snakejax.task.distributed`, not a
+Multi-host use (several processes or machines) is :mod:`snakejax.engine.distributed`, not a
 global mesh: each process scores its own contiguous share of the batch on its own devices
 (``jax.local_devices()``, sharded as above) and the processes exchange the raw results
 through the ``jax.distributed`` key-value store, so no array spans processes and CPU
@@ -35,7 +35,7 @@ from jax.sharding import Mesh, NamedSharding, PartitionSpec
 from ..model.state import State
 from ..physics import algebra as al
 from ..physics.simulate import simulate
-from .objective import rollout
+from ..task.objective import rollout
 
 AXIS = "batch"
 

@@ -16,7 +16,7 @@ differentiate it:
   computed once, memory does not grow with n, and the cost grows with the 28 directions.
 
 Which is cheaper is measured, not assumed (``experiments/gradient_cost.py`` times both and
-reads the compiled programs' memory; the numbers are in the README): **reverse mode with
+reads the compiled programs' memory; the numbers are in docs/performance.md): **reverse mode with
 checkpointing** is the default (:data:`DEFAULT_MODE`).  :data:`REVERSE_COST` /
 :data:`FORWARD_COST` hold the measured ratios that budgets in simulated steps charge a
 value-and-gradient at (:class:`snakejax.search.problem.CostModel`;
@@ -31,7 +31,7 @@ sample times (e.g. T = 0.45 s at dt = 2 ms) sits exactly on one.  The weights en
 torque linearly and have no such kinks.
 
 Chaos: the rollouts are chaotic over the default 15-s, 3-cycle horizon (finite-time Lyapunov
-exponents are measured by :mod:`snakejax.task.chaos`; see the README), so these gradients are *exact* derivatives
+exponents are measured by :mod:`snakejax.task.chaos`; see docs/results.md), so these gradients are *exact* derivatives
 of a function that is smooth only on a scale that shrinks like e^(−λT); over ≤ 0.5 s they
 match finite differences (``tests/test_gradients.py``), over the full horizon they are
 enormous and uninformative.  ``experiments/gradient_vs_annealing.py`` measures where the
@@ -52,7 +52,7 @@ from jaxtyping import Array, ArrayLike, Float
 from ..control.controller import ControllerLayout
 from ..model.system import System
 from ..physics import algebra as al
-from .objective import ObjectiveConfig, Outcome, rollout
+from ..task.objective import ObjectiveConfig, Outcome, rollout
 
 MODES = ("reverse", "forward")
 TARGETS = ("surrogate", "score", "speed", "distance")
@@ -247,12 +247,12 @@ class KernelPair:
     dtype: object
 
     def _lanes(self, thetas, xp):
-        from .evaluate import _lane_seeds, kernel_lanes
+        from .fused import kernel_lanes, lane_seeds
 
         thetas = xp.asarray(thetas, self.dtype)
         if thetas.ndim != 2 or thetas.shape[1] != self.n_params:
             raise ValueError(f"thetas must have shape (B, {self.n_params}), got {thetas.shape}")
-        return kernel_lanes(thetas, self.dtype, _lane_seeds(self.seed_of, thetas.shape[0]), xp=xp)
+        return kernel_lanes(thetas, self.dtype, lane_seeds(self.seed_of, thetas.shape[0]), xp=xp)
 
     def value(self, thetas, *, ffi: bool = False):
         if ffi:
@@ -274,7 +274,7 @@ def kernel_pair(spec, layout, config, dtype, terrain, contact, dt, n_steps, *, t
     Raises :class:`~snakejax.kernel.build.KernelUnavailable` or
     :class:`~snakejax.kernel.codegen.UnsupportedPrimitive` where the kernel cannot be built.
     """
-    from . import evaluate as ev
+    from . import fused
 
     if target not in TARGETS:
         raise ValueError(f"target must be one of {TARGETS}, got {target!r}")
@@ -282,9 +282,9 @@ def kernel_pair(spec, layout, config, dtype, terrain, contact, dt, n_steps, *, t
         raise ValueError(f"checkpoint_every must be None or a positive integer, got {checkpoint_every!r}")
     k = None if checkpoint_every is None else int(checkpoint_every)
     f = jnp.dtype(dtype)
-    avals, leaves = ev._ground_avals(terrain, contact, f)
-    value_kernel = ev.kernel_evaluator(spec, layout, config, f.name, avals)
-    grad_kernel = ev.kernel_gradient(spec, layout, config, f.name, avals, target, k, KERNEL_REMAT_STEPS)
+    avals, leaves = fused.ground_avals_of(terrain, contact, f)
+    value_kernel = fused.kernel_evaluator(spec, layout, config, f.name, avals)
+    grad_kernel = fused.kernel_gradient(spec, layout, config, f.name, avals, target, k, KERNEL_REMAT_STEPS)
     return KernelPair(value_kernel, grad_kernel, tuple(leaves) + (jnp.asarray(dt, f),), terrain, int(n_steps),
                       k, layout.n_params, f)
 
@@ -299,7 +299,8 @@ def system_kernels(system: System, dt: float, n_steps: int, layout: ControllerLa
     (e.g. a damping changed by hand: the kernel bakes the spec's own leaves in).
     ``engine="kernel"`` raises instead of falling back.
     """
-    from .evaluate import ground_system, kernel_or_fallback, kernel_wanted
+    from .fused import kernel_or_fallback, kernel_wanted
+    from .ground import ground_system
 
     if not kernel_wanted(engine):
         return None
@@ -312,7 +313,7 @@ def system_kernels(system: System, dt: float, n_steps: int, layout: ControllerLa
     if not same:
         if engine == "kernel":
             raise ValueError("the kernel runs only the plain system of a spec, contact and terrain "
-                             "(snakejax.task.evaluate.ground_system); this one has other leaves")
+                             "(snakejax.engine.ground.ground_system); this one has other leaves")
         return None
     return kernel_or_fallback(engine, lambda: kernel_pair(system.spec, layout, config, system.dtype, system.terrain,
                                                           system.contact, dt, n_steps, target=target))
@@ -338,19 +339,19 @@ def kernel_objective(
     the rollout kernel, and ``jax.grad`` / ``jax.vjp`` of ``f`` (a ``jax.custom_vjp``) from
     the value-and-gradient kernel generated from ``jax.value_and_grad`` of the same
     rollout, so a gradient step costs one kernel call; ``f.value_and_grad(thetas)`` gives
-    ``(values, grads)`` directly.  Arguments as :func:`snakejax.task.evaluate.evaluate`; the
+    ``(values, grads)`` directly.  Arguments as :func:`snakejax.engine.evaluate.evaluate`; the
     ground, spec and config are fixed when ``f`` is made.  Raises
     :class:`~snakejax.kernel.build.KernelUnavailable` where the kernel cannot be built.
     """
     from ..model.spec import WormSpec
     from ..model.system import ContactParams
     from ..physics.simulate import DEFAULT_DT
-    from . import evaluate as ev
+    from . import inputs
 
     spec = WormSpec() if spec is None else spec
-    terrain = ev._terrain(terrain, slope)
+    terrain = inputs.resolve_terrain(terrain, slope)
     contact = ContactParams() if contact is None else contact
-    spec, config, layout, f, dt, contact, n_steps, _ = ev._prepare(
+    spec, config, layout, f, dt, contact, n_steps, _ = inputs.prepare(
         spec, config, layout, dtype, DEFAULT_DT if dt is None else dt, slope, None, contact, n_steps, 64)
     pair = kernel_pair(spec, layout, config, f, terrain, contact, dt, n_steps, target=target,
                        checkpoint_every=checkpoint_every)

@@ -372,7 +372,7 @@ def _digest(x: np.ndarray) -> bytes:
 
 
 def shared_evaluate(params, *, evaluate_fn=None, exchange_: Exchange | None = None, **kwargs):
-    """:func:`snakejax.task.evaluate.evaluate` of ``params`` (B, P) or (P,), each process
+    """:func:`snakejax.engine.evaluate.evaluate` of ``params`` (B, P) or (P,), each process
     scoring its :func:`share`; every process returns the whole outcome (leaves as numpy
     arrays), the same bits as one process scoring all B.  With one process it is ``evaluate``.
 
