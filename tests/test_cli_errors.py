@@ -11,7 +11,7 @@ from importlib import metadata
 
 import pytest
 
-from snakejax.cli import build_parser, main
+from snakejax.cli import COMMANDS, build_parser, main
 
 TINY = ["--population", "4", "--iterations", "1", "--march-time", "0.4", "--max-pause", "0.2", "--cycles", "1",
         "--replicas", "2", "--rescore", "2", "--no-figures", "--body", "permeable"]
@@ -31,8 +31,8 @@ def test_help_imports_no_jax():
     code = (
         "import sys\n"
         "from snakejax.cli import main\n"
-        "for argv in (['--help'], ['train', '--help'], ['evaluate', '--help'], ['animate', '--help'],"
-        " ['demo', '--help'], ['--version']):\n"
+        "from snakejax.cli import COMMANDS\n"
+        "for argv in (['--help'], *([c, '--help'] for c in COMMANDS), ['--version']):\n"
         "    try:\n"
         "        main(argv)\n"
         "    except SystemExit as e:\n"
@@ -78,7 +78,7 @@ def test_help_defaults_equal_their_sources():
     assert defaults.SHIPPED_RANGES == SHIPPED_RANGES.text()
 
 
-@pytest.mark.parametrize("command", ["train", "evaluate", "animate", "demo"])
+@pytest.mark.parametrize("command", list(COMMANDS))
 def test_every_option_shows_its_default(command, monkeypatch, capsys):
     monkeypatch.setenv("COLUMNS", "400")  # one line an option
     with pytest.raises(SystemExit):

@@ -14,8 +14,6 @@ import math
 import os
 import re
 import shutil
-import subprocess
-import sys
 
 import jax
 import jax.numpy as jnp
@@ -73,28 +71,6 @@ def pages(tmp_path_factory):
 
 
 # -- the command line --------------------------------------------------------------------------
-
-
-def test_help_needs_no_jax_and_shows_every_default(capsys, monkeypatch):
-    code = ("import sys\nfrom snakejax.cli import main\ntry:\n    main(['view', '--help'])\nexcept SystemExit as e:\n"
-            "    assert e.code == 0\nassert not [m for m in sys.modules if m.split('.')[0] in ('jax', 'jaxlib')]\n"
-            "print('ok')\n")
-    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
-    assert r.returncode == 0 and r.stdout.strip().endswith("ok"), r.stderr
-    monkeypatch.setenv("COLUMNS", "400")
-    with pytest.raises(SystemExit):
-        main(["view", "--help"])
-    blocks, block = [], None  # an option's lines: "  --flag ..." then deeper-indented help
-    for line in capsys.readouterr().out.splitlines():
-        if re.match(r"  -", line):
-            block = [line]
-            blocks.append(block)
-        elif block is not None and line.startswith("   "):
-            block.append(line)
-        else:
-            block = None
-    options = [" ".join(b) for b in blocks if not b[0].strip().startswith("-h, --help")]
-    assert len(options) >= 10 and not [o.split()[0] for o in options if "default" not in o]
 
 
 def test_bad_input_is_one_line_and_exit_2(tmp_path, capsys):

@@ -48,6 +48,19 @@ def plain(v) -> str:
     return str(v)
 
 
+def comma_list(text: str, flag: str, kind=float) -> list:
+    """``"a,b,c"`` as a list of ``kind`` (``float`` or ``int``); ``ValueError`` naming ``flag`` for
+    anything else or an empty list."""
+    what = "numbers" if kind is float else "integers"
+    try:
+        values = [kind(x) for x in text.split(",") if x.strip()]
+    except ValueError:
+        raise ValueError(f"{flag} must be comma-separated {what}, got {text!r}") from None
+    if not values:
+        raise ValueError(f"{flag} must list at least one value, got {text!r}")
+    return values
+
+
 def add_terrain_arguments(p, *, slope: float = 0.0, several: bool = True, heading: bool = True,
                           unset: bool = False) -> None:
     """Add the ground options to parser ``p`` (``several``: also ``--terrains``).

@@ -21,7 +21,7 @@ import json
 import sys
 
 from .defaults import TRAIN
-from .options import check_out_folder, plain
+from .options import check_out_folder, comma_list, plain
 
 SWEEPABLE = tuple(k for k, v in TRAIN.items() if isinstance(v, (int, float, str, bool)))
 QUICK_BASE = {"population": 8, "iterations": 4, "march_time": 0.5, "max_pause": 0.3, "n_cycles": 1,
@@ -77,16 +77,6 @@ def _pairs(items: list[str], flag: str) -> dict:
     return out
 
 
-def _seeds(text: str) -> list[int]:
-    try:
-        seeds = [int(s) for s in text.split(",") if s.strip()]
-    except ValueError:
-        raise ValueError(f"--seeds must be comma-separated integers, got {text!r}") from None
-    if not seeds:
-        raise ValueError(f"--seeds must list at least one seed, got {text!r}")
-    return seeds
-
-
 def run(args) -> int:
     grid, random, base = _pairs(args.grid, "--grid"), _pairs(args.random, "--random"), _pairs(args.set, "--set")
     seeds = args.seeds
@@ -111,7 +101,7 @@ def run(args) -> int:
     out = check_out_folder(args.out, "--out")
     from ..run.sweep import SweepPlan, sweep
 
-    plan = SweepPlan.make(base, grid, random, n_random=args.points, seeds=_seeds(seeds),
+    plan = SweepPlan.make(base, grid, random, n_random=args.points, seeds=comma_list(seeds, "--seeds", int),
                           sample_seed=args.sample_seed)
     plan.points()  # every point validated before a worker starts
     say = (lambda line: None) if args.json else (lambda line: print(line, file=sys.stderr, flush=True))

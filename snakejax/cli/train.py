@@ -16,6 +16,7 @@ from .defaults import AGGREGATES, BODIES, FAMILIES, FRICTION, SHIPPED_RANGES, ST
 from .options import (
     add_terrain_arguments,
     check_out_folder,
+    comma_list,
     fill_terrain_defaults,
     plain,
     terrain_from_args,
@@ -191,7 +192,7 @@ def _new_config(args):
     for dest, field in FIELDS.items():
         if getattr(args, dest) is None:
             setattr(args, dest, TRAIN[field])
-    slopes = [args.slope] if args.slopes is None else _parse_floats(args.slopes, "--slopes")
+    slopes = [args.slope] if args.slopes is None else comma_list(args.slopes, "--slopes")
     flag = "--slope" if args.slopes is None else "--slopes"
     if not (math.isfinite(args.friction) and args.friction >= 0):
         raise ValueError(f"--friction must be finite and >= 0, got {plain(args.friction)}")
@@ -303,7 +304,7 @@ def _typed_settings(args, saved: dict):
         yield "--" + dest.replace("_", "-"), v, theirs
     theirs = [float(saved["slope"]), *(float(s) for s in saved["extra_slopes"])]
     if args.slopes is not None:
-        yield "--slopes", _parse_floats(args.slopes, "--slopes"), theirs
+        yield "--slopes", comma_list(args.slopes, "--slopes"), theirs
     elif args.slope is not None:
         yield "--slope", [args.slope], theirs
     if args.terrain is not None:
@@ -329,14 +330,3 @@ def _enable_x64(dtype) -> None:
         import jax
 
         jax.config.update("jax_enable_x64", True)
-
-
-def _parse_floats(text: str, flag: str) -> list[float]:
-    try:
-        vals = [float(x) for x in text.split(",") if x.strip()]
-    except ValueError:
-        raise ValueError(f"{flag} must be comma-separated numbers, got {text!r}") from None
-    if not vals:
-        raise ValueError(f"{flag} is empty")
-    return vals
-
