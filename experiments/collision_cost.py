@@ -7,8 +7,9 @@ shared one), per wall second and per CPU second:
   permeable body and on the solid body (:data:`snakejax.model.spec.BODIES`: self-collision and
   one-sided stiff stops), 1 and 2 threads, float32, for two workloads:
   ``random`` — ``--batch`` random controllers of the original's 3-muscle tent layout;
-  ``folding`` — ``--batch`` nudged copies of a shipped gait that folds its body onto itself
-  (``--gait``, default ``docs/controllers/wave_flat_seed1.json``);
+  ``folding`` — ``--batch`` nudged copies of a gait that folds its body onto itself
+  (``--gait``, default ``docs/data/permeable_gaits/wave_flat_seed1.json``, found on the
+  permeable body, where it folds through itself);
 * MuJoCo (``mujoco.rollout``, the project's MJCF export, Euler, ground contact) with and
   without its non-adjacent box–box collisions, 2 threads, under open-loop torques: for
   ``random`` a travelling wave per candidate (amplitudes 10–30), for ``folding`` the gait's own
@@ -109,7 +110,7 @@ def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--batch", type=int, default=1024)
     ap.add_argument("--steps", type=int, default=2000, help="steps per timed call (default 2000: 1 s at 0.5 ms)")
-    ap.add_argument("--gait", default="docs/controllers/wave_flat_seed1.json", help="the folding gait")
+    ap.add_argument("--gait", default="docs/data/permeable_gaits/wave_flat_seed1.json", help="the folding gait")
     ap.add_argument("--quick", action="store_true", help="the folding gait only, batch 64, 200 steps, 2 threads")
     ap.add_argument("--out", default="results/collision_cost")
     args = ap.parse_args(argv)

@@ -32,9 +32,13 @@ FLAT_BEST = ROOT / "runs" / "default" / "best_controller.json"
 SLOPE_BEST = ROOT / "runs" / "slope-robust" / "best_controller.json"
 """Where ``experiments/slopes.py --train-robust`` leaves the slope-trained best controller."""
 
-CHAOS_ROBUST = ROOT / "docs" / "controllers" / "robust_seed1.json"
-"""The shipped chaos-robust controller (``snakejax train --replicas 4``: each candidate scored
-as the mean over nudged copies)."""
+SHIPPED_SLOPE = ROOT / "docs" / "controllers" / "slope02_wave_min_seed1.json"
+"""The shipped slope gait (CMA-ES travelling wave trained on slope 0.2 on three models at once;
+it passes the solidity audit and, unlike the solid-body files, runs at the studies' dt = 2 ms)."""
+
+PERMEABLE_GAITS = ROOT / "docs" / "data" / "permeable_gaits"
+"""Gaits found on the permeable body that fail the solidity audit (their segments pass through
+each other): kept as data for the studies that measured them, not shipped."""
 
 QUICK_TIMING = dict(march_time=0.5, max_pause=0.3, n_cycles=1)
 """The ``--quick`` objective: one cycle of a 0.5-s march and at most 0.3 s of pause (≈ 400
@@ -128,10 +132,10 @@ def parse_ints(text: str, flag: str) -> list[int]:
 
 def default_controller_args() -> list[str]:
     """lee2009, plus ``flat=runs/default/best_controller.json``,
-    ``slope=runs/slope-robust/best_controller.json`` and
-    ``chaos-robust=docs/controllers/robust_seed1.json`` where those files exist."""
+    ``slope=runs/slope-robust/best_controller.json`` and the shipped
+    ``shipped-slope=docs/controllers/slope02_wave_min_seed1.json`` where those files exist."""
     args = ["lee2009"]
-    for label, path in (("flat", FLAT_BEST), ("slope", SLOPE_BEST), ("chaos-robust", CHAOS_ROBUST)):
+    for label, path in (("flat", FLAT_BEST), ("slope", SLOPE_BEST), ("shipped-slope", SHIPPED_SLOPE)):
         if path.is_file():
             args.append(f"{label}={path}")
     return args

@@ -3,9 +3,11 @@
     python experiments/dt_study.py [--out results/dt] [--quick] [--dtypes float32,float64]
 
 For six gaits — the ``lee2009`` preset, a hand-made travelling wave (tent weights forming a
-sine, each muscle lagging the one before by ``2π/3``), the shipped muscle gaits
-``docs/controllers/default_seed0.json`` and ``robust_seed1.json`` and the shipped trained
-travelling waves ``wave_flat_seed1.json`` and ``slope02_wave_seed1.json`` — the scored rollout
+sine, each muscle lagging the one before by ``2π/3``), the permeable-body muscle gaits
+``docs/data/permeable_gaits/default_seed0.json`` and ``robust_seed1.json``, the permeable-body
+travelling wave ``docs/data/permeable_gaits/wave_flat_seed1.json`` and the shipped
+``docs/controllers/slope02_wave_seed1.json`` (all on the permeable body they were found on,
+where the study was made) — the scored rollout
 (:func:`snakejax.engine.evaluate.evaluate_trajectory`: the evaluation's own step loop, the
 original's objective) is recorded at every step and read every 10 ms at dt = 2 ms (the
 earlier default), 1 ms, 0.5 ms (``snakejax.DEFAULT_DT``, chosen by this study), 0.25 ms and
@@ -84,7 +86,13 @@ def gait_params(name):
     if name == "travelling-wave":
         layout = ControllerLayout()
         return travelling_wave(layout), layout, WormSpec()
-    saved = resolve_controller(name if name == "lee2009" else str(ROOT / "docs" / "controllers" / f"{name}.json"))
+    if name == "lee2009":
+        saved = resolve_controller(name)
+    else:  # a shipped file, or one of the permeable-body gaits kept as data
+        path = ROOT / "docs" / "controllers" / f"{name}.json"
+        if not path.is_file():
+            path = ROOT / "docs" / "data" / "permeable_gaits" / f"{name}.json"
+        saved = resolve_controller(str(path))
     return saved.params, saved.layout, saved.spec
 
 

@@ -2,7 +2,7 @@
 
     python experiments/ode_reference.py [--out results/ode] [--quick] [--nudges 15]
         [--nudge-scale 1e-6] [--nudge-seed 0] [--dts 0.05,0.01,0.002]
-        [--controllers lee2009,docs/controllers/robust_seed1.json,...] [--no-snakejax]
+        [--controllers lee2009,docs/controllers/solid_default_seed0.json,...] [--no-snakejax]
         [--contact-erp 0.2 --contact-cfm 1e-5]
 
 Every controller (default: the ``lee2009`` preset and every file in ``docs/controllers/``)

@@ -4,7 +4,7 @@
         [--controller LABEL=PATH ...] [--samples 6] [--tolerance 0.05] [--collapse 0.5]
 
 For each gait (default: ``lee2009``, the trained controllers under ``runs/`` and the shipped
-``docs/controllers/robust_seed1.json``, where they exist)
+``docs/controllers/slope02_wave_min_seed1.json``, where they exist)
 the original's objective (forward speed over three march/pause cycles, 0 if fallen) is
 re-measured under changes that should not matter physically:
 

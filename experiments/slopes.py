@@ -7,8 +7,8 @@
 
 Every controller (default: the ``lee2009`` preset, the flat-trained best
 ``runs/default/best_controller.json``, the slope-trained best
-``runs/slope-robust/best_controller.json`` and the shipped chaos-robust controller
-``docs/controllers/robust_seed1.json``, each where it exists) is scored with the
+``runs/slope-robust/best_controller.json`` and the shipped slope gait
+``docs/controllers/slope02_wave_min_seed1.json``, each where it exists) is scored with the
 original's objective (forward speed of the centre of mass *along the slope*, over three
 march/pause cycles; 0 if the worm fell) on planes of slope ratio s (rise per unit run; the
 worm starts lying on the plane, facing uphill).

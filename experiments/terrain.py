@@ -10,7 +10,8 @@ Three kinds of gait, each scored on bump fields (:class:`snakejax.Bumps`, width 
 0.5) of increasing height (default 0, 2, 5 and 10 % of the cube side) over ``--fields``
 *unseen* seeded fields each (seeds ``--test-seed`` …; training uses seeds 0 … K−1):
 
-* ``pitch`` — the pitch-only gaits shipped today (``docs/controllers/robust_seed1.json``);
+* ``pitch`` — the shipped pitch-only gait (``docs/controllers/solid_default_seed0.json``, plain
+  ``snakejax train`` on the solid body);
 * ``pitch-yaw open`` — a worm with alternating pitch/yaw hinges (``WormSpec.pitch_yaw``),
   trained open loop on ``--train-fields`` bump fields of ``--train-height``;
 * ``pitch-yaw steered`` — the same worm with heading feedback on its yaw muscles (gains
@@ -114,9 +115,9 @@ def main(argv=None) -> int:
     t_start = time.perf_counter()
 
     gaits = {}
-    shipped = pathlib.Path(__file__).resolve().parents[1] / "docs/controllers/robust_seed1.json"
+    shipped = pathlib.Path(__file__).resolve().parents[1] / "docs/controllers/solid_default_seed0.json"
     if shipped.exists():
-        gaits["pitch (robust_seed1)"] = shipped
+        gaits["pitch (solid_default_seed0)"] = shipped
     given = dict(common.controllers_from_args(args.controller)) if args.controller else {}  # label -> SavedController
     if not {"pitch-yaw open", "pitch-yaw steered"} <= set(given):
         gaits.update(train_gaits(args, out))

@@ -99,8 +99,8 @@ def test_evaluate_bad_input(capsys, tmp_path):
 
 
 def test_evaluate_on_bump_fields_reports_heading_and_drift(capsys):
-    # The shipped steered pitch-yaw worm: the kernel is the one tests/test_steering.py builds.
-    argv = ["evaluate", "--controller", str(CONTROLLERS / "steer_bumps_seed1.json"), "--terrain", "bumps",
+    # The shipped steered gait (solid body, a yaw hinge at joint 4, heading feedback).
+    argv = ["evaluate", "--controller", str(CONTROLLERS / "solid_steer_yaw4_bumps_seed6.json"), "--terrain", "bumps",
             "--bump-height", "0.05", "--terrains", "2", "--terrain-seed", "7", "--json"]
     rc, res = _json(capsys, argv)
     assert rc == 0 and KEYS <= set(res)

@@ -141,7 +141,8 @@ def test_lanes_of_a_chunk_agree_bit_for_bit_over_a_chaotic_horizon(chunk):
     ``snakejax.physics.algebra.FAST_MATH_LANES``, where fast math would split lanes 8–15 off)."""
     import jax
 
-    theta = np.asarray(sj.load_controller(ROOT / "docs" / "controllers" / "default_seed0.json").params)
+    # The permeable-body gait the split was found with (docs/data/permeable_gaits/), on its body.
+    theta = np.asarray(sj.load_controller(ROOT / "docs" / "data" / "permeable_gaits" / "default_seed0.json").params)
     others = np.asarray(ControllerLayout().sample(jax.random.PRNGKey(1), (chunk,), dtype=jnp.float32))
     cfg = ObjectiveConfig(gait=GaitConfig(march_time=1.2), n_cycles=3)
     kw = dict(config=cfg, dtype=jnp.float32, chunk_size=chunk)
@@ -164,7 +165,7 @@ def test_a_loaded_controller_file_is_evaluated_as_is():
 
     import snakejax as sj
 
-    saved = sj.load_controller(pathlib.Path(__file__).parents[1] / "docs" / "controllers" / "wave_flat_seed1.json")
+    saved = sj.load_controller(pathlib.Path(__file__).parents[1] / "docs" / "controllers" / "slope02_wave_seed1.json")
     a = evaluate(saved, config=SHORT)
     b = evaluate(saved.params, spec=saved.spec, layout=saved.layout, config=SHORT)
     assert float(a.score) == float(b.score) and np.shape(a.score) == ()

@@ -155,7 +155,7 @@ def test_terrain_quick_trains_both_pitch_yaw_gaits_and_writes_the_study(tmp_path
     _run("terrain.py", "--out", str(tmp_path), timeout=3600)
     rows = _rows(tmp_path / "terrain.csv")
     gaits = {r["gait"] for r in rows}
-    assert {"pitch (robust_seed1)", "pitch-yaw open", "pitch-yaw steered"} <= gaits
+    assert {"pitch (solid_default_seed0)", "pitch-yaw open", "pitch-yaw steered"} <= gaits
     assert {float(r["height"]) for r in rows} == {0.0, 0.05}
     assert len(rows) == len(gaits) * 2 * 4  # gaits x heights x unseen fields
     summary = _rows(tmp_path / "terrain_summary.csv")

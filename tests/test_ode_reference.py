@@ -182,10 +182,10 @@ def test_default_controllers_leave_out_the_gaits_ode_cannot_rebuild():
     import ode_reference
 
     names = ode_reference.default_controllers()
-    assert names[0] == "lee2009" and "docs/controllers/robust_seed1.json" in names
+    assert names[0] == "lee2009" and "docs/controllers/solid_default_seed0.json" in names
     assert not any("wave" in n or "steer" in n for n in names)
     import snakejax as sj
 
-    saved = sj.load_controller(ROOT / "docs/controllers/wave_flat_seed1.json")
+    saved = sj.load_controller(ROOT / "docs/controllers/slope02_wave_seed1.json")
     with pytest.raises(ValueError, match="tent profile per muscle"):
         ode_reference.check_spec(saved.spec, saved.layout)

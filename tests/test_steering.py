@@ -108,8 +108,8 @@ def test_steered_pitch_yaw_rollout_scores_on_bumps_and_files_round_trip(tmp_path
     spec = sj.WormSpec.pitch_yaw()
     lay = sj.ControllerLayout(n_muscles=5, steer_muscles=spec.yaw_muscles)
     theta = np.asarray(lay.sample(jax.random.PRNGKey(0), (3,)), float)
-    # Numbers other than 0.5 and 1, so the kernel is the build of the CLI's bump test
-    # (tests/test_cli_evaluate.py, the shipped steer_bumps_seed1 on the default objective).
+    # Numbers other than 0.5 and 1, so the kernel is this worm's build of the default objective
+    # (0.8 and 0.4 are inputs of it, like 3 and 2), not a build of its own.
     cfg = sj.ObjectiveConfig(gait=GaitConfig(march_time=0.8, max_pause=0.4), n_cycles=1)
     terrain = sj.Bumps(height=0.05, seed=2)
     out = sj.evaluate(theta, spec=spec, layout=lay, config=cfg, terrain=terrain, terrains=2)
@@ -128,11 +128,12 @@ def test_steered_pitch_yaw_rollout_scores_on_bumps_and_files_round_trip(tmp_path
 def test_version_1_controller_files_still_load_and_score_exactly_as_before(tmp_path):
     from snakejax.control.gait import GaitConfig
 
-    path_v1 = pathlib.Path(__file__).resolve().parents[1] / "docs/controllers/default_seed0.json"
+    # A version-1 file: a permeable-body gait, kept as data (docs/data/permeable_gaits/).
+    path_v1 = pathlib.Path(__file__).resolve().parents[1] / "docs/data/permeable_gaits/default_seed0.json"
     v1 = json.loads(path_v1.read_text())
     assert v1["version"] == 1 and "steer_muscles" not in v1
     saved = load_controller(path_v1)
-    assert saved.layout == sj.ControllerLayout() and saved.spec == sj.WormSpec()
+    assert saved.layout == sj.ControllerLayout() and saved.spec == sj.WormSpec(relief_contact=False)  # no such field in the file
     np.testing.assert_array_equal(saved.params, v1["params"])
     path = tmp_path / "v2.json"
     save_controller(path, saved.params, saved.layout, saved.spec)

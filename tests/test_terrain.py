@@ -1,5 +1,6 @@
 """Terrains beyond the plane: bump fields and height arrays (height, normals, contact, errors)."""
 
+import dataclasses
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -106,15 +107,26 @@ def test_resting_worm_on_bumps_starts_clear_and_does_not_creep():
     from snakejax.physics.kinematics import forward_kinematics, point_positions
     from snakejax.physics.params import Params
 
-    pts = point_positions(Params(system, 1), forward_kinematics(system, s0))
-    gap = np.asarray(pts[2] - terrain.height(pts[0], pts[1]))
-    assert gap.min() >= -1e-9 and gap.min() < 1e-9  # lifted just clear of the relief
+    from snakejax.physics.relief import _probes
+
+    prm = Params(system, 1)
+    kin = forward_kinematics(system, s0)
+    pts = point_positions(prm, kin)
+    corners = np.asarray(pts[2] - terrain.height(pts[0], pts[1])).min(axis=(0, 1))
+    _, _, z, hit, h, _, _, _ = _probes(prm, kin)
+    probes = np.asarray(jnp.where(hit, z - h, np.inf)).min(axis=(0, 1))  # the relief probes' clearance
+    gap = np.minimum(corners, probes)  # per field: the lowest of every contact point
+    assert gap.min() >= -1e-9 and gap.max() < 1e-9  # lifted just clear of the relief
     n = 1500
-    tr = sj.simulate(system, s0, jnp.zeros((n, SMALL.n_joints, 2)), 2e-3, n, stride=500)
-    assert not np.any(np.asarray(tr.blew_up))
-    pos = np.asarray(tr.states.pos)  # (3 records, 3, 2) at 1, 2, 3 s
-    assert np.abs(pos[2] - pos[1]).max() < 1e-4  # settled on the bumps: no creep
-    assert np.asarray(tr.max_depth).max() < 0.02
+    # Corners hold by their friction anchors: no creep.  Relief probes have velocity-regularised
+    # friction, which creeps where a probe must hold a tangential load (at most ε·slope).
+    for relief, creep in ((False, 1e-4), (True, 5e-3)):
+        system = sj.make_system(dataclasses.replace(SMALL, relief_contact=relief), terrain=terrain, dtype=jnp.float64)
+        tr = sj.simulate(system, sj.initial_state(system), jnp.zeros((n, SMALL.n_joints, 2)), 2e-3, n, stride=500)
+        assert not np.any(np.asarray(tr.blew_up))
+        pos = np.asarray(tr.states.pos)  # (3 records, 3, 2) at 1, 2, 3 s
+        assert np.abs(pos[2] - pos[1]).max() < creep  # settled on the bumps
+        assert np.asarray(tr.max_depth).max() < 0.02
 
 
 def test_gradient_through_bump_contact_matches_finite_differences():
@@ -130,7 +142,7 @@ def test_gradient_through_bump_contact_matches_finite_differences():
 
     vg = jax.jit(jax.value_and_grad(advance))  # one program for the gradient and the differences
     g = vg(1.0)[1]
-    h = 1e-5
+    h = 1e-6
     fd = (vg(1.0 + h)[0] - vg(1.0 - h)[0]) / (2 * h)
     assert abs(float(g)) > 1e-4
     np.testing.assert_allclose(float(g), float(fd), rtol=1e-4, atol=1e-8)

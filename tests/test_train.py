@@ -102,8 +102,9 @@ def test_resume_after_kill_equals_uninterrupted(tmp_path):
     a run never interrupted.  The child is asked for far more iterations than it will get to, so
     the kill lands mid-run however fast or slow the machine; it is killed once its progress line
     (printed after each checkpoint) says 2 iterations are saved, and no deadline is involved."""
+    # The permeable body: the kernel of test_resume_extends_a_finished_run_exactly (one build for both).
     args = ["--population", "4", "--march-time", "0.4", "--max-pause", "0.2", "--cycles", "1", "--no-figures",
-            "--seed", "7", "--replicas", "2", "--rescore", "2"]
+            "--seed", "7", "--replicas", "2", "--rescore", "2", "--body", "permeable"]
     full, killed = tmp_path / "full", tmp_path / "killed"
     cmd = [sys.executable, "-m", "snakejax.cli", "train", *args, "--iterations", "1000", "--out", str(killed)]
     proc = subprocess.Popen(cmd, env=ENV, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)

@@ -56,5 +56,6 @@ TRAIN = {  # dataclasses.asdict(snakejax.train.TrainConfig())
     "heading_penalty": 0.0,
     "init": (),
     "body": "solid",
+    "relief_contact": True,
     "model_ranges": "none",
 }

@@ -48,6 +48,7 @@ from .options import (
     add_terrain_arguments,
     controller_from_args,
     heading_from_args,
+    on_off,
     plain,
     terrain_from_args,
     terrain_kind,
@@ -66,6 +67,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--body", choices=BODIES, default=None,
                         help="score on this body instead of the file's: solid (non-adjacent segments collide, stops "
                              "hold) or permeable (default: the body the file records)")
+    parser.add_argument("--relief-contact", type=on_off, default=None, metavar="on|off",
+                        help="score with faces and edges feeling the terrain's relief (on) or the corners alone "
+                             "(off) (default: what the file records)")
     parser.add_argument("--stiffness", type=float, default=None,
                         help=f"ground contact stiffness per point (normal and tangential) (default {STIFFNESS:g})")
     parser.add_argument("--march-time", type=float, default=TRAIN["march_time"],
@@ -105,6 +109,8 @@ def run(args: argparse.Namespace) -> int:
     saved = resolve_controller(target)
     if args.body is not None:
         saved = dataclasses.replace(saved, spec=saved.spec.with_body(args.body))
+    if args.relief_contact is not None:
+        saved = dataclasses.replace(saved, spec=dataclasses.replace(saved.spec, relief_contact=args.relief_contact))
     if not math.isfinite(args.dt):
         raise ValueError(f"--dt must be finite, got {plain(args.dt)}")
     terrain = terrain_from_args(args)

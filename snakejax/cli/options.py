@@ -48,6 +48,13 @@ def plain(v) -> str:
     return str(v)
 
 
+def on_off(text: str) -> bool:
+    """``on`` / ``off`` (an argparse ``type``) as True / False."""
+    if text not in ("on", "off"):
+        raise argparse.ArgumentTypeError(f"expected on or off, got {text!r}")
+    return text == "on"
+
+
 def comma_list(text: str, flag: str, kind=float) -> list:
     """``"a,b,c"`` as a list of ``kind`` (``float`` or ``int``); ``ValueError`` naming ``flag`` for
     anything else or an empty list."""

@@ -18,6 +18,7 @@ from .options import (
     check_out_folder,
     comma_list,
     fill_terrain_defaults,
+    on_off,
     plain,
     terrain_from_args,
     terrain_kind,
@@ -26,7 +27,7 @@ from .options import (
 # flag dest -> TrainConfig field, for the flags that map one to one
 FIELDS = {
     "population": "population", "iterations": "iterations", "seed": "seed", "joints": "joints", "steer": "steer",
-    "family": "family", "model_ranges": "model_ranges", "body": "body",
+    "family": "family", "model_ranges": "model_ranges", "body": "body", "relief_contact": "relief_contact",
     "heading_penalty": "heading_penalty", "aggregate": "aggregate", "friction": "friction", "dt": "dt",
     "strategy": "strategy", "neighbour_scale": "neighbour_scale", "r0": "r0", "cooling": "cooling", "replicas": "replicas",
     "replica_noise": "replica_noise", "march_time": "march_time", "max_pause": "max_pause", "cycles": "n_cycles",
@@ -60,6 +61,10 @@ def add_arguments(p):
     p.add_argument("--body", choices=BODIES, default=None,
                    help="the worm's body: solid (non-adjacent segments collide, stops hold; needs --dt <= 0.001) or "
                         f"permeable (segments pass through each other, soft stops) (default {d['body']})")
+    p.add_argument("--relief-contact", default=None, type=on_off, metavar="on|off",
+                   help="faces and edges feel the terrain's relief (a contact probe at every bump peak under a "
+                        "segment; nothing changes on flat ground) or only the corners touch "
+                        f"(default {'on' if d['relief_contact'] else 'off'})")
     p.add_argument("--model-ranges", default=None, metavar="RANGES",
                    help="run every copy in its own model drawn from these ranges of factors on ground stiffness "
                         "(log-uniform), damping (on sqrt(stiffness factor)), friction, segment mass and torque: "
@@ -245,17 +250,26 @@ def _config(TrainConfig, args, kind, slopes):
     return dataclasses.replace(config, init=tuple(float(x) for x in _init_params(args.init, config)))
 
 
+def _same_physics(spec, config):
+    """``spec`` with this run's body and relief contact: a gait made under other physics is a
+    valid start (its parameters mean the same)."""
+    import dataclasses
+
+    return dataclasses.replace(spec.with_body(config.body), relief_contact=config.relief_contact)
+
+
 def _init_params(name: str, config):
     """The parameters of ``--init`` controller ``name``; ``ValueError`` unless it is of the
-    run's controller family, worm and steering (a gait made on another body, solid or permeable,
-    is a valid start: its parameters mean the same on this run's body)."""
+    run's controller family, worm and steering (a gait made under other physics, another body or
+    relief contact, is a valid start: its parameters mean the same on this run's)."""
     from ..control.files import resolve_controller
 
     saved = resolve_controller(name)
     want = config.layout()
     if (saved.layout.wave != want.wave or saved.layout.n_muscles != want.n_muscles
             or saved.layout.silent_muscles != want.silent_muscles
-            or tuple(saved.layout.steer_muscles) != tuple(want.steer_muscles) or saved.spec.with_body(config.body) != config.worm_spec()):
+            or tuple(saved.layout.steer_muscles) != tuple(want.steer_muscles)
+            or _same_physics(saved.spec, config) != config.worm_spec()):
         raise ValueError(
             f"--init {name}: a {saved.layout.n_params}-parameter {'wave' if saved.layout.wave else 'tent'} controller "
             f"for {saved.spec.n_muscles} muscles{' with steering' if saved.layout.steer_muscles else ''}; this run "

@@ -86,7 +86,7 @@ def spec_to_dict(spec: WormSpec) -> dict:
     return {k: ([list(r) for r in v] if isinstance(v, tuple) else v) for k, v in d.items()}
 
 
-BODY_FIELDS_ABSENT = {"self_collision": False, "stop_law": "symmetric"}
+BODY_FIELDS_ABSENT = {"self_collision": False, "stop_law": "symmetric", "relief_contact": False}
 """The body a spec without these fields describes: files written before the worm was solid
 were made, and are scored, with segments that pass through each other and the symmetric stop."""
 
@@ -127,6 +127,7 @@ def physics_record(spec: WormSpec, contact, dt: float, dtype: str = "float32", m
     rec = {
         "body": spec.body or "custom",
         "self_collision": bool(spec.self_collision),
+        "relief_contact": bool(spec.relief_contact),
         "stop_law": spec.stop_law,
         "limit_stiffness": float(spec.limit_stiffness),
         "limit_damping": float(spec.limit_damping),
@@ -161,8 +162,8 @@ def task_record(terrain: str, slope: float, heading_deg: float, march_time: floa
             "march_time": float(march_time), "max_pause": float(max_pause), "n_cycles": int(n_cycles)}
 
 
-_SHOWN = {"body": "body", "self_collision": "self-collision", "stop_law": "stops", "dt": "dt", "dtype": "precision",
-          "terrain": "terrain", "slope": "slope", "bumps": "bumps", "heading_deg": "heading",
+_SHOWN = {"body": "body", "self_collision": "self-collision", "relief_contact": "relief contact", "stop_law": "stops",
+          "dt": "dt", "dtype": "precision", "terrain": "terrain", "slope": "slope", "bumps": "bumps", "heading_deg": "heading",
           "march_time": "march time", "max_pause": "max pause", "n_cycles": "cycles"}
 
 

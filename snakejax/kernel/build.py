@@ -16,10 +16,13 @@ import ctypes
 import fcntl
 import functools
 import hashlib
+import json
 import os
 import pathlib
 import shutil
 import subprocess
+import sys
+import time
 import warnings
 
 HERE = pathlib.Path(__file__).parent
@@ -228,16 +231,32 @@ def build(source: str, libs: tuple[str, ...] = ()) -> pathlib.Path:
         tmp = root / f"snakejax_{key}.{os.getpid()}.so"
         src.write_text(source)
         cmd = [cxx, *FLAGS, "-I", include_dir(), str(src), "-o", str(tmp), "-Wl,-z,defs", *libs]
+        if sys.stderr is not None and sys.stderr.isatty():
+            print(f"snakejax: building the fused CPU kernel for this model ({len(source) // 1024} kB of C++, "
+                  "once per model and machine; about a minute)...", file=sys.stderr, flush=True)
+        start = time.perf_counter()
         try:
             proc = subprocess.run(cmd, capture_output=True, text=True)
         except OSError as e:
             raise KernelUnavailable(f"cannot run the compiler {cxx}: {e}") from e
+        _log_build(key, len(source), time.perf_counter() - start)
         if proc.returncode != 0:
             tmp.unlink(missing_ok=True)
             raise KernelUnavailable(f"kernel build failed ({' '.join(cmd)}):\n{proc.stderr[-4000:]}")
         os.replace(tmp, lib)
         os.replace(src, root / f"snakejax_{key}.cc")  # kept next to the library, for reading
     return lib
+
+
+def _log_build(key: str, size: int, seconds: float) -> None:
+    """With ``SNAKEJAX_KERNEL_LOG=FILE``, append one JSON line per kernel compiled: its key,
+    source size (bytes), compile wall time (s), and the pytest test that asked for it, if any."""
+    path = os.environ.get("SNAKEJAX_KERNEL_LOG")
+    if not path:
+        return
+    rec = {"key": key, "bytes": size, "seconds": round(seconds, 2), "test": os.environ.get("PYTEST_CURRENT_TEST")}
+    with open(path, "a") as f:
+        f.write(json.dumps(rec) + "\n")
 
 
 @functools.lru_cache(maxsize=64)

@@ -125,6 +125,9 @@ class WormSpec:
         limit_damping: stop damping while beyond the limit (torque·s/rad).
         contact_grid: contact points per cube edge: 2 samples the 8 corners, g > 2 samples
             every surface point of a g×g×g lattice (26 points for g = 3, 56 for g = 4).
+        relief_contact: faces and edges feel the terrain's relief: every bump peak under a
+            segment is a contact probe (:mod:`snakejax.physics.relief`); on a plane it adds
+            nothing.  ``False``: the corners (``contact_grid``) alone touch the ground.
         joints: a joint pattern of :data:`JOINT_PATTERNS` (then ``joint_axes`` must be
             ``None`` or equal to the pattern's), or ``None``: the axes are ``joint_axes``
             (default: all pitch).
@@ -153,6 +156,7 @@ class WormSpec:
     limit_stiffness: float = 2000.0
     limit_damping: float = 20.0
     contact_grid: int = 2
+    relief_contact: bool = True
     joints: str | None = None
     n_yaw_muscles: int = 0
     self_collision: bool = False
@@ -290,6 +294,8 @@ class WormSpec:
             raise ValueError(f"WormSpec.self_collision must be True or False, got {self.self_collision!r}")
         if self.stop_law not in STOP_LAWS:
             raise ValueError(f"WormSpec.stop_law must be one of {STOP_LAWS}, got {self.stop_law!r}")
+        if not isinstance(self.relief_contact, (bool, np.bool_)):
+            raise ValueError(f"WormSpec.relief_contact must be True or False, got {self.relief_contact!r}")
         if not isinstance(self.contact_grid, (int, np.integer)) or self.contact_grid < 2:
             raise ValueError(f"WormSpec.contact_grid must be an integer >= 2, got {self.contact_grid!r}")
 

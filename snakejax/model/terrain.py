@@ -67,6 +67,16 @@ class Terrain(eqx.Module):
     seeded = False
     """Whether :meth:`reseeded` draws other fields (a procedural terrain)."""
 
+    has_peaks = False
+    """Whether :meth:`peaks` names the relief's peaks (the faces' contact probes,
+    :mod:`snakejax.physics.relief`)."""
+
+    def peaks(self, x, y, reach):
+        """The relief's peaks within horizontal distance ``reach`` of the points (x, y):
+        ``(c_x, c_y, on)`` of shape ``(K, *shape)`` (``on`` marks the real ones), or ``None``
+        for a terrain without peaks (a plane: its corners alone are exact)."""
+        return None
+
     def reseeded(self, seed) -> "Terrain":
         """The same terrain family with field ``seed`` (an integer array of any batch shape);
         a terrain without seeds returns itself."""
@@ -196,6 +206,8 @@ class Bumps(Terrain):
         density: fraction of cells with a bump, in [0, 1] (scalar).
         seed: which field (uint32): a scalar, or the candidates' batch shape ``(*batch)``
             for one field per candidate.
+        peak_width: the width given when the field was made (static): it sets how many
+            lattice cells :meth:`peaks` searches.
 
     The base plane is the slope.
     """
@@ -205,11 +217,15 @@ class Bumps(Terrain):
     bump_width: Float[Array, ""]
     density: Float[Array, ""]
     seed: Int[Array, " *batch"]
+    peak_width: float = eqx.field(static=True)
 
     def __init__(self, height=BUMP_HEIGHT, width=BUMP_WIDTH, density=BUMP_DENSITY, seed=0, slope=0.0):
         self.slope = _scalar("Bumps.slope", slope)
         self.bump_height = _scalar("Bumps.height", height, minimum=0.0)
         self.bump_width = _scalar("Bumps.width", width, positive=True)
+        # How many lattice cells :meth:`peaks` searches is static (set by the width given here),
+        # so a traced width (a kernel input) does not change the program.
+        self.peak_width = BUMP_WIDTH if isinstance(self.bump_width, jax.core.Tracer) else float(self.bump_width)
         self.density = _scalar("Bumps.density", density, minimum=0.0)
         if not isinstance(self.density, jax.core.Tracer) and float(self.density) > 1.0:
             raise ValueError(f"Bumps.density must be in [0, 1], got {float(self.density)!r}")
@@ -217,6 +233,43 @@ class Bumps(Terrain):
         if not jnp.issubdtype(seed.dtype, jnp.integer):
             raise ValueError(f"Bumps.seed must be an integer or an integer array, got dtype {seed.dtype}")
         self.seed = seed.astype(jnp.uint32)
+
+    def _bump(self, i, j, cell, seed_h, f):
+        """Centre ``(c_x, c_y)`` and height (0: no bump) of the bump in lattice cell (i, j)."""
+        k = _mix((i.astype(jnp.uint32) * _KX) ^ (j.astype(jnp.uint32) * _KY) ^ seed_h)
+        u_x, u_y = _unit_pair(k, f)
+        u_on, u_a = _unit_pair(_mix(k ^ _KS), f)
+        cx = (i.astype(f) + u_x) * cell
+        cy = (j.astype(f) + u_y) * cell
+        amp = jnp.where(u_on < self.density.astype(f), self.bump_height.astype(f) * (0.5 + 0.5 * u_a), 0.0)
+        return cx, cy, amp
+
+    has_peaks = True
+
+    def peaks(self, x, y, reach):
+        """Every bump centre within ``reach`` of the points (x, y), as ``(c_x, c_y, on)`` of shape
+        ``(K, *shape)``: the ``(2r + 1)²`` lattice cells around the cell holding each point,
+        ``r = ceil(reach / 2W)`` (at most 3; W the width this field was made with,
+        :attr:`peak_width`); ``on`` marks a cell that holds a bump whose centre lies within
+        ``reach`` (horizontally)."""
+        x, y = jnp.asarray(x), jnp.asarray(y)
+        f = x.dtype
+        r = min(3, max(1, math.ceil(float(reach) / (2.0 * self.peak_width))))
+        w = self.bump_width.astype(f)
+        cell = 2.0 * w
+        inv_cell = 1.0 / cell
+        i0 = jnp.floor(x * inv_cell).astype(jnp.int32)
+        j0 = jnp.floor(y * inv_cell).astype(jnp.int32)
+        seed_h = self.seed * _KS
+        cxs, cys, ons = [], [], []
+        for di in range(-r, r + 1):
+            for dj in range(-r, r + 1):
+                cx, cy, amp = self._bump(i0 + di, j0 + dj, cell, seed_h, f)
+                near = (cx - x) ** 2 + (cy - y) ** 2 <= reach * reach
+                cxs.append(cx)
+                cys.append(cy)
+                ons.append(near & (amp > 0))
+        return jnp.stack(cxs), jnp.stack(cys), jnp.stack(ons)
 
     def _field(self, x, y):
         """Bump height and its gradient (h, h_x, h_y) at (x, y), without the slope."""
@@ -233,13 +286,7 @@ class Bumps(Terrain):
         h = hx = hy = 0.0
         for di in (0, 1):
             for dj in (0, 1):
-                i, j = i0 + di, j0 + dj
-                k = _mix((i.astype(jnp.uint32) * _KX) ^ (j.astype(jnp.uint32) * _KY) ^ seed_h)
-                u_x, u_y = _unit_pair(k, f)
-                u_on, u_a = _unit_pair(_mix(k ^ _KS), f)
-                cx = (i.astype(f) + u_x) * cell
-                cy = (j.astype(f) + u_y) * cell
-                amp = jnp.where(u_on < self.density.astype(f), self.bump_height.astype(f) * (0.5 + 0.5 * u_a), 0.0)
+                cx, cy, amp = self._bump(i0 + di, j0 + dj, cell, seed_h, f)
                 dx, dy = x - cx, y - cy
                 s = (dx * dx + dy * dy) * inv_w2
                 inside = s < 1.0

@@ -10,8 +10,9 @@ Per contact point (laws of :class:`snakejax.model.system.ContactParams`): penetr
   is reset to the point; or
 * ``"velocity"``: ``f_t = −μ f_n v_t / sqrt(|v_t|² + ε²)``.
 
-Self-contact between non-adjacent segments (:mod:`snakejax.physics.collision`) adds its
-forces and moments when the system has it.  The wrench on body i about its COM, in its own frame, is ``[Rᵀ Σ d × F; Rᵀ (Σ F + m g)]``
+Self-contact between non-adjacent segments (:mod:`snakejax.physics.collision`) and the
+probes at the relief's peaks (:mod:`snakejax.physics.relief`) add their forces and moments
+when the system has them.  The wrench on body i about its COM, in its own frame, is ``[Rᵀ Σ d × F; Rᵀ (Σ F + m g)]``
 with ``d`` the point's offset from the COM and ``F = f_n n + f_t`` (world).
 """
 
@@ -24,6 +25,7 @@ from . import algebra as al
 from .collision import self_contact_forces
 from .kinematics import Kinematics, contact_offsets, point_velocities
 from .params import Params
+from .relief import has_relief, relief_forces
 
 
 def contact_wrenches(prm: Params, kin: Kinematics, anchor):
@@ -57,12 +59,19 @@ def contact_wrenches(prm: Params, kin: Kinematics, anchor):
         Fs, Ms, _ = self_contact_forces(prm, kin)
         Fsum = [Fsum[a] + Fs[a] for a in range(3)]
         Msum = [Msum[a] + Ms[a] for a in range(3)]
+    relief_depth = None
+    if has_relief(prm):
+        Fr, Mr, relief_depth = relief_forces(prm, kin)
+        Fsum = [Fsum[a] + Fr[a] for a in range(3)]
+        Msum = [Msum[a] + Mr[a] for a in range(3)]
     # Body frame: f = Rᵀ (Σ F + m g), n = Rᵀ Σ d × F.
     mcol, _ = prm.mass_col()
     Fg = [al.add(Fsum[a], al.mul(mcol, prm.gravity[a])) for a in range(3)]
     f_lin = [al.dot([Rst[b][a] for b in range(3)], Fg) for a in range(3)]
     f_ang = [al.dot([Rst[b][a] for b in range(3)], Msum) for a in range(3)]
     depth_max = jnp.maximum(al.lead_reduce(jnp.maximum, depth, (0, 1)), 0.0)
+    if relief_depth is not None:
+        depth_max = jnp.maximum(depth_max, relief_depth)
     return al.barrier(f_ang + f_lin), new_anchor, depth_max
 
 

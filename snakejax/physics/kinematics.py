@@ -15,6 +15,7 @@ from ..model.system import System
 from ..model.terrain import Plane
 from . import algebra as al
 from .params import Params
+from .relief import has_relief, relief_gap
 
 
 class Kinematics:
@@ -153,10 +154,14 @@ def initial_state(
             ) from None
         state = State(**{**_fields(state), name: arr})
     kin = forward_kinematics(system, state)
-    pts = point_positions(Params(system, len(batch_shape), vary=False), kin)
+    prm = Params(system, len(batch_shape), vary=False)
+    pts = point_positions(prm, kin)
     if not isinstance(terrain, Plane):
-        # Lift the worm along the base normal until no contact point is below the relief.
+        # Lift the worm along the base normal until no contact point (corner or relief probe)
+        # is below the relief.
         gap = al.lead_reduce(jnp.maximum, terrain.height(pts[0], pts[1]) - pts[2], (0, 1))
+        if has_relief(prm):
+            gap = jnp.maximum(gap, relief_gap(prm, kin))
         lift = jnp.maximum(gap, 0.0) / n[2]
         shift = [jnp.broadcast_to(n[k] * lift, batch_shape) for k in range(3)]
         pos = jnp.stack([state.pos[k] + shift[k] for k in range(3)])

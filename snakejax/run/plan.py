@@ -149,6 +149,7 @@ class TrainConfig:
     heading_penalty: float = 0.0
     init: tuple[float, ...] = ()
     body: str = "solid"
+    relief_contact: bool = True
     model_ranges: str = "none"
 
     def __post_init__(self):
@@ -271,7 +272,7 @@ class TrainConfig:
         :meth:`WormSpec.yaw_at` (``"yaw-at:J,K,…"``: 3 pitch muscles and one per yaw joint, at
         most 2); families other than ``"muscles"`` give every joint its own muscle (pitch-yaw: 5
         pitch and 4 yaw muscles)."""
-        return self._joint_spec().with_body(self.body)
+        return dataclasses.replace(self._joint_spec().with_body(self.body), relief_contact=self.relief_contact)
 
     def _joint_spec(self) -> WormSpec:
         per_joint = self.family != "muscles"
@@ -380,6 +381,7 @@ _LATER_FIELDS = {
                      "model_ranges")},
     "common_nudges": False,  # runs before it nudged every candidate independently
     "body": "permeable",  # runs before it trained the permeable worm
+    "relief_contact": False,  # runs before faces and edges felt the relief
 }
 """Fields added after run folders were first written → the value those runs had (``config.json``
 without the field loads with it, and the digest leaves it out at that value)."""
