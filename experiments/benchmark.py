@@ -21,13 +21,13 @@ Measures, in one run so that ratios are meaningful on a shared machine:
 * XLA's FLOP and byte count per candidate-step and the fraction of the machine's measured
   float32 matmul peak that it represents.
 
-Every record carries ``label`` (``--label``), the engine API found (``"api"``: ``"engine"``,
-or ``"soa"`` for the code before the one-engine commit — the engine rows are built on
-:mod:`engine_ab`, which runs on both, so ``PYTHONPATH=OLD_CHECKOUT python
-experiments/benchmark.py --label before`` gives the side-by-side numbers), the CPU model and
-its vector width (AVX2 / AVX-512 from ``/proc/cpuinfo``), wall seconds (``seconds``) and CPU
-seconds (``cpu_seconds``, ``time.process_time`` of the timed call, all threads) and the
-compile time (``compile_s``; for MuJoCo the model compile ``MjModel.from_xml_string``).
+Every record carries ``label`` (``--label``), the engine API found (``"api"``, detected by
+:mod:`engine_ab`, whose helpers build the engine rows; ``PYTHONPATH=CHECKOUT python
+experiments/benchmark.py --label NAME`` measures the package of another checkout, so two
+labelled runs give side-by-side numbers), the CPU model and its vector width (AVX2 / AVX-512
+from ``/proc/cpuinfo``), wall seconds (``seconds``) and CPU seconds (``cpu_seconds``,
+``time.process_time`` of the timed call, all threads) and the compile time (``compile_s``; for
+MuJoCo the model compile ``MjModel.from_xml_string``).
 
 Usage::
 
@@ -35,8 +35,7 @@ Usage::
         [--impls engine,engine-plain] [--batches 64,1024,4096] [--devices N] [--steps N]
 
 ``--quick`` (a few minutes) measures batch 4096 float32 forward (both compiles), the
-objective rollout, the gradient ratio, and MuJoCo with 2 threads.  ``--impls`` also accepts
-the old names ``soa`` / ``soa-plain`` (= ``engine`` / ``engine-plain``).  Ratios against MuJoCo
+objective rollout, the gradient ratio, and MuJoCo with 2 threads.  Ratios against MuJoCo
 are printed from numbers measured in the same run (the machine may be shared).  ``--json``
 prints one JSON object ``{"machine": ..., "summary": ..., "results": [...]}``.
 """
@@ -286,7 +285,7 @@ def main(argv=None):
     p.add_argument("--steps", type=int, default=None, help="steps per measured rollout")
     p.add_argument("--batches", type=str, default=None, help="comma-separated batch sizes (overrides the mode's)")
     p.add_argument("--impls", type=str, default="engine,engine-plain",
-                   help="comma-separated: engine (fast math), engine-plain; old names soa, soa-plain accepted")
+                   help="comma-separated: engine (fast math), engine-plain")
     p.add_argument("--devices", type=int, default=1,
                    help="also run the engine sharded over N host devices (N cores; set before jax starts)")
     p.add_argument("--no-gradient", action="store_true", help="skip the gradient-cost rows (their compile is slow)")

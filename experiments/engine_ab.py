@@ -1,22 +1,20 @@
-"""A/B measurement of the batch-last engine on whichever snakejax is importable (old or new).
+"""A/B measurement of the batch-last engine of whichever snakejax is importable.
 
-    python experiments/engine_ab.py --label after [--batches 64,1024,4096] [--steps 200]
+    python experiments/engine_ab.py --label NAME [--batches 64,1024,4096] [--steps 200]
         [--repeats 3] [--impls engine,engine-plain] [--grad-batch 64] [--grad-steps N]
         [--dtype float32] [--out results/engine_ab.jsonl]
 
-    # the same measurement on the code of another commit, e.g. a worktree at /work/base:
-    cd /tmp && PYTHONPATH=/work/base /work/main/.venv/bin/python /work/main/experiments/engine_ab.py --label before
+    # the same measurement on the package of another checkout at CHECKOUT (run from outside
+    # this repository, REPO, so that PYTHONPATH decides), into the same file:
+    cd /tmp && PYTHONPATH=CHECKOUT REPO/.venv/bin/python REPO/experiments/engine_ab.py
+        --label OTHER --out REPO/results/engine_ab.jsonl
 
-It detects which engine API the imported package has:
-
-* ``"soa"`` (before the one-engine commit): :func:`snakejax.soa.simulate_soa` on an
-  ``SoAState`` from :func:`snakejax.soa.broadcast_soa`, the objective
-  :func:`snakejax.soa.rollout_soa`, compiled with :func:`snakejax.soa.jit`;
-* ``"engine"`` (one engine): :func:`snakejax.simulate` on a ``State`` of batch shape (B,),
-  the objective :func:`snakejax.rollout` on ``theta`` (B, P), compiled with
-  :func:`snakejax.physics.algebra.jit`,
-
-and measures, on the same workload for both:
+``PYTHONPATH`` picks the package measured, so two runs with two labels compare the engines of
+two checkouts on one machine.  :class:`EngineAPI` finds the imported package's engine entry
+points (here :func:`snakejax.simulate` on a ``State`` of batch shape (B,), the objective
+:func:`snakejax.rollout` on ``theta`` (B, P), compiled with
+:func:`snakejax.physics.algebra.jit`); the record's ``api`` names the interface it found,
+and it measures, on the same workload for every package:
 
 * ``mode="forward"``: the step loop over a torque array ``(n_steps, nj, B)`` (the travelling
   wave of :func:`wave_torques`, one amplitude per candidate), batch last, at each batch:
@@ -34,7 +32,7 @@ package's path and git commit, the CPU model, its vector width (AVX-512 / AVX2 f
 ``/proc/cpuinfo`` flags), the cores available and the jax version.  Wall and CPU times are
 the best of ``--repeats`` timed calls after one warm-up call (the CPU time is that call's).
 :mod:`benchmark` (``experiments/benchmark.py``) builds its engine rows on the helpers here,
-so it runs on both APIs too.
+so it measures another checkout the same way.
 """
 
 from __future__ import annotations

@@ -55,7 +55,7 @@ def test_no_stage_imports_a_later_stage():
     assert not bad, "imports against the data path:\n" + "\n".join(bad)
 
 
-def test_one_engine():
+def test_single_engine_and_stage_folders():
     """The removed engines stay removed: no SoA module, no vmapped reference step."""
     assert not (PKG / "soa.py").exists() and not (PKG / "physics" / "soa.py").exists()
     assert not (PKG / "physics" / "spatial.py").exists() and not (PKG / "integrate.py").exists()

@@ -117,7 +117,7 @@ def test_relief_adds_nothing_where_there_is_no_relief(terrain):
         spec = sj.WormSpec(n_segments=4, n_muscles=3, relief_contact=relief)
         system = make_system(spec, terrain=terrain, dtype=jnp.float32)
         s0 = initial_state(system)
-        tau = lambda t: 30.0 * jnp.sin(2 * jnp.pi * t + jnp.arange(spec.n_joints, dtype=jnp.float32))  # noqa: E731
+        tau = lambda t: 30.0 * jnp.sin(2 * jnp.pi * t + jnp.arange(3, dtype=jnp.float32))  # noqa: E731
         out.append(simulate(system, s0, tau, DT, 600).final)
     for a, b in zip(np.asarray(out[0].pos), np.asarray(out[1].pos), strict=True):
         np.testing.assert_array_equal(a, b)

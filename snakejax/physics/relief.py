@@ -47,7 +47,7 @@ def has_relief(prm: Params) -> bool:
     return bool(prm.system.spec.relief_contact) and prm.slope is None and prm.terrain.has_peaks
 
 
-def _probes(prm: Params, kin: Kinematics):
+def probe_geometry(prm: Params, kin: Kinematics):
     """The probes' geometry: ``(cx, cy, z, hit, h, n, dx, dy)``, each ``(K, nb, *batch)`` (``n``
     three of them): peak position, height of the box's lowest point above it, whether the
     vertical line meets the box at a real peak, ground height and normal at the peak, and the
@@ -80,20 +80,17 @@ def _probes(prm: Params, kin: Kinematics):
 def relief_gap(prm: Params, kin: Kinematics):
     """How far (vertically, ≥ 0) the deepest probe of each candidate is inside the relief:
     ``(*batch)``; the start pose is lifted by it."""
-    _, _, z, hit, h, _, _, _ = _probes(prm, kin)
+    _, _, z, hit, h, _, _, _ = probe_geometry(prm, kin)
     return jnp.maximum(jnp.max(jnp.where(hit, h - z, 0.0), axis=(0, 1)), 0.0)
 
 
-def relief_forces(prm: Params, kin: Kinematics):
-    """World forces and moments of every segment's peak probes (module doc).
-
-    Returns ``(F, M, depth)``: the total force on each segment (three ``(nb, *batch)``
-    arrays, world axes), its moment about the segment's COM (the same) and each candidate's
-    deepest probe penetration ``(*batch)`` (≥ 0).
-    """
+def relief_points(prm: Params, kin: Kinematics):
+    """Every probe's contact: ``(pos, n, F, d, touching, depth)`` with the world point ``pos`` (3),
+    ground normal ``n`` (3), world force ``F`` (3), its offset ``d`` (3) from the segment's COM,
+    ``touching`` and penetration ``depth``, each ``(K, nb, *batch)``."""
     R, p = kin.Rst, kin.pst
     e = lambda x: x[None]  # noqa: E731
-    cx, cy, z, hit, h, n, dx, dy = _probes(prm, kin)
+    cx, cy, z, hit, h, n, dx, dy = probe_geometry(prm, kin)
     depth = (h - z) * n[2]
     touching = hit & (depth > 0)
     d = [dx, dy, z - e(p[2])]  # probe point relative to the COM, world axes
@@ -106,6 +103,17 @@ def relief_forces(prm: Params, kin: Kinematics):
     vt = [vp[a] - vn * n[a] for a in range(3)]
     g = -prm.mu * fn / jnp.sqrt(al.dot(vt, vt) + prm.eps * prm.eps)
     F = [fn * n[a] + g * vt[a] for a in range(3)]
+    return [cx, cy, z], list(n), F, d, touching, depth
+
+
+def relief_forces(prm: Params, kin: Kinematics):
+    """World forces and moments of every segment's peak probes (module doc).
+
+    Returns ``(F, M, depth)``: the total force on each segment (three ``(nb, *batch)``
+    arrays, world axes), its moment about the segment's COM (the same) and each candidate's
+    deepest probe penetration ``(*batch)`` (≥ 0).
+    """
+    _, _, F, d, touching, depth = relief_points(prm, kin)
     M = al.cross(d, F)
     Fsum = [jnp.sum(x, axis=0) for x in F]
     Msum = [jnp.sum(x, axis=0) for x in M]

@@ -6,6 +6,8 @@ frames with the engine's own functions:
 
 * **ground** — every contact point of every segment (:func:`~snakejax.physics.contact.point_forces`):
   world position, ground normal and ``f_n = max(0, k d − c v_n)``, touching where ``d > 0``;
+  on relief the segments' peak probes (:func:`~snakejax.physics.relief.relief_points`) follow
+  the corners along the point axis;
 * **segment–segment** (bodies with self-collision) — every non-adjacent pair
   (:func:`~snakejax.physics.collision.separation`, :func:`~snakejax.physics.collision.contact`):
   the total normal force of the pair's contact points (``F·n``: friction is perpendicular to
@@ -31,13 +33,15 @@ from ..physics.collision import contact, separation, split_pairs
 from ..physics.contact import point_forces
 from ..physics.kinematics import Kinematics, contact_offsets, point_velocities
 from ..physics.params import Params
+from ..physics.relief import has_relief, relief_points
 
 
 class Contacts(NamedTuple):
     """Contact forces of T recorded states (arrays, time last).
 
     Attributes:
-        ground_pos: (3, nb, P, T) world positions of the segments' contact points.
+        ground_pos: (3, nb, P, T) world positions of the segments' contact points (P counts
+            the relief probes too, after the corners).
         ground_normal: (3, nb, P, T) unit ground normal under each point.
         ground_force: (nb, P, T) normal force on each point (force units, ≥ 0; 0 off contact).
         ground_touching: (nb, P, T) bool, the point is below the ground (``d > 0``).
@@ -76,6 +80,12 @@ def contact_forces(system: System, states: State) -> Contacts:
     fn = al.dot(F, n)  # friction is tangential: F·n is the normal force
     T = int(states.batch_shape[0])
     ground = (jnp.stack(pw), jnp.stack(n), jnp.where(depth > 0, fn, 0.0), depth > 0)
+    if has_relief(prm):  # the relief probes follow the corners: (K, nb, T) -> (nb, K, T)
+        pos, nr, Fr, _, touching, _ = relief_points(prm, kin)
+        like = touching.shape
+        pos, nr = ([jnp.broadcast_to(jnp.asarray(c, depth.dtype), like) for c in v] for v in (pos, nr))
+        probes = (jnp.stack(pos), jnp.stack(nr), jnp.where(touching, al.dot(Fr, nr), 0.0), touching)
+        ground = tuple(jnp.concatenate([g, jnp.moveaxis(q, -3, -2)], axis=-2) for g, q in zip(ground, probes, strict=True))
     if prm.self_contact is None:
         z = jnp.zeros((3, 0, T), depth.dtype)
         return Contacts(*ground, z, z, z[0], jnp.zeros((0, T), bool))
