@@ -56,7 +56,9 @@ def test_no_stage_imports_a_later_stage():
 
 
 def test_single_engine_and_stage_folders():
-    """The removed engines stay removed: no SoA module, no vmapped reference step."""
+    """One physics engine, ``snakejax.physics`` (no ``soa.py``, ``physics/spatial.py`` or
+    ``integrate.py`` beside it), and the subpackages are exactly the stages of ``ORDER`` (``train``
+    is a single module)."""
     assert not (PKG / "soa.py").exists() and not (PKG / "physics" / "soa.py").exists()
     assert not (PKG / "physics" / "spatial.py").exists() and not (PKG / "integrate.py").exists()
     stages = {p.parent.name for p in PKG.rglob("*.py") if p.parent != PKG}

@@ -150,7 +150,7 @@ def test_bumps_peaks_are_the_bump_centres_the_field_is_made_of():
 @pytest.mark.skipif(not build.enabled() or build.compiler() is None, reason="kernel disabled or no C++ compiler")
 def test_fused_kernel_feels_the_relief_as_the_jax_engine_does():
     """On a bump field the fused kernel (the same relief function, lowered) gives the JAX
-    engine's outcomes to 1e-9 in float64, and relief contact changes them (it is in the path)."""
+    engine's outcomes to 1e-9 in float64 (the studs tests above show the relief changes them)."""
     from snakejax.engine import evaluate as ev
 
     spec = sj.WormSpec(n_segments=4, n_muscles=3)
@@ -162,6 +162,25 @@ def test_fused_kernel_feels_the_relief_as_the_jax_engine_does():
     assert not np.asarray(ref.blew_up).any()
     for name in ("distance", "lateral_drift", "max_roll", "heading_error"):
         np.testing.assert_allclose(np.asarray(getattr(ker, name)), np.asarray(getattr(ref, name)), rtol=0, atol=1e-9)
-    off = ev.evaluate(theta, spec=sj.WormSpec(n_segments=4, n_muscles=3, relief_contact=False), layout=layout,
-                      engine="jax", **ground)
-    assert np.abs(np.asarray(off.distance) - np.asarray(ref.distance)).max() > 1e-4
+
+
+def test_a_height_field_peak_under_a_face_is_felt_and_a_flat_field_adds_nothing():
+    """A user height array: one raised sample under the middle of a segment's bottom face is a
+    peak (a strict local maximum of the grid) that lifts the segment with relief contact; a flat
+    array has no peaks, so relief on and off give the same rollout bit for bit."""
+    from snakejax.model.terrain import HeightField
+
+    spec = sj.WormSpec(n_segments=3, n_muscles=1, muscle_map=((1.0,), (1.0,)))
+    grid = np.zeros((41, 41))
+    grid[20, 10] = 0.1  # at (1, 0): the middle segment's face centre, origin (-1, -1), spacing 0.1
+    field = HeightField(grid, origin=(-1.0, -1.0), spacing=(0.1, 0.1))
+    assert float(field.peak_mask.sum()) == 1.0
+    z = {}
+    for relief in (True, False):
+        system, tr = _settle(sj.WormSpec(**{**spec.__dict__, "relief_contact": relief}), field, steps=2000)
+        z[relief] = np.asarray(forward_kinematics(system, tr.final).pst[2])
+    assert z[True][1] > z[False][1] + 0.03  # held up by the peak (a bicubic bump 0.1 high, 0.2 wide)
+    flat = HeightField(np.zeros((41, 41)), origin=(-1.0, -1.0), spacing=(0.1, 0.1))
+    assert float(flat.peak_mask.sum()) == 0.0
+    finals = [_settle(sj.WormSpec(**{**spec.__dict__, "relief_contact": r}), flat, steps=300)[1].final for r in (True, False)]
+    np.testing.assert_array_equal(np.asarray(finals[0].pos), np.asarray(finals[1].pos))

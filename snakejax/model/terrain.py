@@ -339,10 +339,13 @@ class HeightField(Terrain):
 
     Attributes:
         heights: (nx, ny) samples, nx, ny ≥ 2, finite (length units).
+        peak_mask: (nx, ny) 1.0 at the samples higher than all their neighbours (the relief's
+            peaks, :meth:`peaks`), computed from ``heights`` when the field is made.
         origin: (x0, y0) of sample [0, 0].  spacing: (dx, dy) > 0.
     """
 
     heights: Float[Array, "nx ny"]
+    peak_mask: Float[Array, "nx ny"]
     origin: tuple[float, float] = eqx.field(static=True)
     spacing: tuple[float, float] = eqx.field(static=True)
 
@@ -362,7 +365,38 @@ class HeightField(Terrain):
         if len(spacing) != 2 or not all(math.isfinite(v) and v > 0 for v in spacing):
             raise ValueError(f"HeightField.spacing must be two positive numbers, got {spacing!r}")
         self.heights = jnp.asarray(arr, dtype=jnp.result_type(float))
+        self.peak_mask = jnp.asarray(_local_maxima(arr), dtype=jnp.result_type(float))
         self.origin, self.spacing = origin, spacing
+
+    has_peaks = True
+
+    def peaks(self, x, y, reach):
+        """The samples within ``reach`` of the points (x, y) that are strict local maxima of the
+        grid (higher than each of their up to 8 neighbours; :attr:`peak_mask`), as ``(c_x, c_y,
+        on)`` of shape ``(K, *shape)``: the ``(2r + 1)²`` samples around the nearest one,
+        ``r = ceil(reach / spacing)``, at most 4 (on a grid finer than ``reach / 4`` the peaks
+        further than 4 samples from a segment's centre are not probed)."""
+        x, y = jnp.asarray(x), jnp.asarray(y)
+        f = x.dtype
+        nx, ny = self.heights.shape
+        (x0, y0), (dx, dy) = self.origin, self.spacing
+        mask = self.peak_mask.astype(f).ravel()
+        rx = min(4, max(1, math.ceil(float(reach) / dx)))
+        ry = min(4, max(1, math.ceil(float(reach) / dy)))
+        i0 = jnp.floor((x - x0) / dx + 0.5).astype(jnp.int32)  # the nearest sample
+        j0 = jnp.floor((y - y0) / dy + 0.5).astype(jnp.int32)
+        cxs, cys, ons = [], [], []
+        for di in range(-rx, rx + 1):
+            for dj in range(-ry, ry + 1):
+                i, j = i0 + di, j0 + dj
+                inside = (i >= 0) & (i < nx) & (j >= 0) & (j < ny)
+                k = jnp.clip(i, 0, nx - 1) * ny + jnp.clip(j, 0, ny - 1)
+                cx, cy = x0 + i.astype(f) * dx, y0 + j.astype(f) * dy
+                near = (cx - x) ** 2 + (cy - y) ** 2 <= reach * reach
+                cxs.append(cx)
+                cys.append(cy)
+                ons.append(inside & near & (mask[k] > 0.5))
+        return jnp.stack(cxs), jnp.stack(cys), jnp.stack(ons)
 
     def _surface(self, x, y):
         """(h, h_x, h_y) of the bicubic at (x, y)."""
@@ -407,6 +441,18 @@ class HeightField(Terrain):
     def base_height(self, x, y):
         return jnp.zeros_like(jnp.asarray(x))
 
+
+
+def _local_maxima(a: np.ndarray) -> np.ndarray:
+    """1.0 where a sample is higher than each of its (up to 8) neighbours, else 0.0."""
+    pad = np.pad(a, 1, constant_values=-np.inf)
+    nx, ny = a.shape
+    peak = np.ones(a.shape, bool)
+    for di in (-1, 0, 1):
+        for dj in (-1, 0, 1):
+            if di or dj:
+                peak &= a > pad[1 + di:1 + di + nx, 1 + dj:1 + dj + ny]
+    return peak.astype(float)
 
 
 def _catmull_rom(s):
