@@ -99,9 +99,9 @@ def test_evaluate_bad_input(capsys, tmp_path):
 
 
 def test_evaluate_on_bump_fields_reports_heading_and_drift(capsys):
-    # The shipped steered gait (solid body, a yaw hinge at joint 4, heading feedback).
-    argv = ["evaluate", "--controller", str(CONTROLLERS / "solid_steer_yaw4_bumps_seed6.json"), "--terrain", "bumps",
-            "--bump-height", "0.05", "--terrains", "2", "--terrain-seed", "7", "--json"]
+    # The original's gait on one short cycle (the report, not the gait, is under test here).
+    argv = ["evaluate", "--controller", "lee2009", "--terrain", "bumps", "--march-time", "0.8", "--max-pause", "0.4",
+            "--cycles", "1", "--bump-height", "0.05", "--terrains", "2", "--terrain-seed", "7", "--json"]
     rc, res = _json(capsys, argv)
     assert rc == 0 and KEYS <= set(res)
     assert {"heading_error_deg", "lateral_drift", "pause_bend_deg"} <= set(res)
