@@ -99,11 +99,13 @@ def test_evaluate_bad_input(capsys, tmp_path):
 
 
 def test_evaluate_on_bump_fields_reports_heading_and_drift(capsys):
-    # The original's gait on one short cycle (the report, not the gait, is under test here).
+    # The original's gait on one short cycle, corner contact (the report, not the gait, is under test
+    # here; relief contact's probes make the 10-segment bump kernel several times larger to build).
     argv = ["evaluate", "--controller", "lee2009", "--terrain", "bumps", "--march-time", "0.8", "--max-pause", "0.4",
-            "--cycles", "1", "--bump-height", "0.05", "--terrains", "2", "--terrain-seed", "7", "--json"]
+            "--cycles", "1", "--bump-height", "0.05", "--terrains", "2", "--terrain-seed", "7", "--relief-contact", "off",
+            "--json"]
     rc, res = _json(capsys, argv)
-    assert rc == 0 and KEYS <= set(res)
+    assert rc == 0 and KEYS <= set(res) and res["physics"]["relief_contact"] is False
     assert {"heading_error_deg", "lateral_drift", "pause_bend_deg"} <= set(res)
     tr = res["terrains"]
     assert tr["count"] == 2 and tr["first_seed"] == 7 and 0.0 <= tr["within_10deg"] <= 1.0

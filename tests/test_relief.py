@@ -156,7 +156,8 @@ def test_fused_kernel_feels_the_relief_as_the_jax_engine_does():
     spec = sj.WormSpec(n_segments=4, n_muscles=3)
     layout = sj.ControllerLayout(n_muscles=3)
     theta = np.asarray(layout.sample(jax.random.PRNGKey(2), (4,)), np.float64)
-    ground = dict(terrain=Bumps(height=0.1, width=0.3, density=0.8, seed=5), n_steps=300, dtype="float64")
+    # Bumps one per cell of a side's width: 9 probes per segment (a small kernel to build).
+    ground = dict(terrain=Bumps(height=0.1, width=0.5, density=0.8, seed=5), n_steps=300, dtype="float64")
     ref = ev.evaluate(theta, spec=spec, layout=layout, engine="jax", **ground)
     ker = ev.evaluate(theta, spec=spec, layout=layout, engine="kernel", **ground)
     assert not np.asarray(ref.blew_up).any()
