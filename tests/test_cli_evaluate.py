@@ -99,8 +99,8 @@ def test_evaluate_bad_input(capsys, tmp_path):
 
 
 def test_evaluate_on_bump_fields_reports_heading_and_drift(capsys):
-    # The original's gait on one short cycle, corner contact (the report, not the gait, is under test
-    # here; relief contact's probes make the 10-segment bump kernel several times larger to build).
+    # The original's gait on one short cycle (the report, not the gait, is under test), with the
+    # relief probes switched off by the flag.
     argv = ["evaluate", "--controller", "lee2009", "--terrain", "bumps", "--march-time", "0.8", "--max-pause", "0.4",
             "--cycles", "1", "--bump-height", "0.05", "--terrains", "2", "--terrain-seed", "7", "--relief-contact", "off",
             "--json"]

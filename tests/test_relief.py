@@ -50,11 +50,15 @@ class Studs(Terrain):
 
     has_peaks = True
 
-    def peaks(self, x, y, reach):
+    def peak_window(self, reach):
+        return (0, len(self.centres) // 2)  # 2·(n // 2) + 1 ≥ n slots, the centres in order
+
+    def peak(self, x, y, reach, di, dj):
         x = jnp.asarray(x)
-        cx = jnp.stack([jnp.full_like(x, c[0]) for c in self.centres])
-        cy = jnp.stack([jnp.full_like(x, c[1]) for c in self.centres])
-        on = (cx - x) ** 2 + (cy - jnp.asarray(y)) ** 2 <= reach * reach
+        k = dj + len(self.centres) // 2
+        c = jnp.asarray(self.centres + ((0.0, 0.0),), x.dtype)[jnp.clip(k, 0, len(self.centres))]
+        cx, cy = jnp.full_like(x, c[0]), jnp.full_like(x, c[1])
+        on = ((cx - x) ** 2 + (cy - jnp.asarray(y)) ** 2 <= reach * reach) & (k < len(self.centres))
         return cx, cy, on
 
 
@@ -147,22 +151,66 @@ def test_bumps_peaks_are_the_bump_centres_the_field_is_made_of():
         assert np.min(np.hypot(cx - px, cy - py)) < 0.03, (px, py)
 
 
-@pytest.mark.skipif(not build.enabled() or build.compiler() is None, reason="kernel disabled or no C++ compiler")
+def _short_objective():
+    import pathlib
+    import sys
+
+    sys.path.insert(0, str(pathlib.Path(__file__).resolve().parents[1] / "experiments"))
+    from engine_ab import short_objective
+
+    return short_objective()
+
+
+# A 4-segment worm on bumps one per cell of a side's width: 9 probes per segment (small kernels).
+RELIEF_SPEC, RELIEF_LAYOUT = sj.WormSpec(n_segments=4, n_muscles=3), sj.ControllerLayout(n_muscles=3)
+RELIEF_BUMPS, RELIEF_STEPS = Bumps(height=0.1, width=0.5, density=0.8, seed=5), 300
+needs_kernel = pytest.mark.skipif(not build.enabled() or build.compiler() is None,
+                                  reason="kernel disabled or no C++ compiler")
+
+
+@needs_kernel
 def test_fused_kernel_feels_the_relief_as_the_jax_engine_does():
     """On a bump field the fused kernel (the same relief function, lowered) gives the JAX
     engine's outcomes to 1e-9 in float64 (the studs tests above show the relief changes them)."""
     from snakejax.engine import evaluate as ev
 
-    spec = sj.WormSpec(n_segments=4, n_muscles=3)
-    layout = sj.ControllerLayout(n_muscles=3)
-    theta = np.asarray(layout.sample(jax.random.PRNGKey(2), (4,)), np.float64)
-    # Bumps one per cell of a side's width: 9 probes per segment (a small kernel to build).
-    ground = dict(terrain=Bumps(height=0.1, width=0.5, density=0.8, seed=5), n_steps=300, dtype="float64")
-    ref = ev.evaluate(theta, spec=spec, layout=layout, engine="jax", **ground)
-    ker = ev.evaluate(theta, spec=spec, layout=layout, engine="kernel", **ground)
+    theta = np.asarray(RELIEF_LAYOUT.sample(jax.random.PRNGKey(2), (4,)), np.float64)
+    ground = dict(terrain=RELIEF_BUMPS, n_steps=RELIEF_STEPS, dtype="float64", config=_short_objective())
+    ref = ev.evaluate(theta, spec=RELIEF_SPEC, layout=RELIEF_LAYOUT, engine="jax", **ground)
+    ker = ev.evaluate(theta, spec=RELIEF_SPEC, layout=RELIEF_LAYOUT, engine="kernel", **ground)
     assert not np.asarray(ref.blew_up).any()
     for name in ("distance", "lateral_drift", "max_roll", "heading_error"):
         np.testing.assert_allclose(np.asarray(getattr(ker, name)), np.asarray(getattr(ref, name)), rtol=0, atol=1e-9)
+
+
+@needs_kernel
+def test_gradient_kernel_through_the_relief_loop_matches_finite_differences():
+    """The probes are one loop over slots, rematerialised in reverse mode: the fused
+    value-and-gradient kernel on a bump field agrees with central differences of its value
+    (float64) wherever the rollout is smooth in ±h."""
+    from snakejax.engine.gradients import kernel_objective
+
+    # One smooth march-and-pause cycle of 0.15 s (300 steps): a differentiable surrogate.
+    cfg = sj.ObjectiveConfig(gait=sj.GaitConfig(march_time=0.1, max_pause=0.05, pause="pd", switching="smooth",
+                                                blend_time=0.02), n_cycles=1)
+    spec = sj.WormSpec(n_segments=3, n_muscles=1, muscle_map=((1.0,), (1.0,)))  # the smallest worm: short builds
+    layout = sj.ControllerLayout(n_muscles=1)
+    theta = np.asarray(layout.sample(jax.random.PRNGKey(4), (8,)), np.float64)
+    fobj = kernel_objective(spec=spec, layout=layout, config=cfg, dtype="float64", terrain=RELIEF_BUMPS, dt=DT)
+    value, grad = (np.asarray(v) for v in fobj.value_and_grad(theta))
+    np.testing.assert_array_equal(value, np.asarray(fobj(theta)))
+    assert np.abs(grad).max() > 0
+    checked = 0
+    for j in range(layout.n_params):
+        fd = {}
+        for h in (1e-5, 1e-6):
+            e = np.zeros(layout.n_params)
+            e[j] = h
+            fd[h] = (np.asarray(fobj(theta + e)) - np.asarray(fobj(theta - e))) / (2 * h)
+        smooth = np.abs(fd[1e-5] - fd[1e-6]) <= 1e-3 * (1 + np.abs(fd[1e-6]))  # no contact event in ±h
+        np.testing.assert_allclose(grad[smooth, j], fd[1e-6][smooth], rtol=1e-3, atol=1e-4)
+        checked += int(smooth.sum())
+    assert checked >= 16
 
 
 def test_a_height_field_peak_under_a_face_is_felt_and_a_flat_field_adds_nothing():

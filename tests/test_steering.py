@@ -1,7 +1,6 @@
 """Joints that turn and steering: the pitch-yaw worm, the heading objective, heading feedback,
 and controller files across versions."""
 
-import dataclasses
 import json
 import math
 import pathlib
@@ -106,9 +105,7 @@ def test_heading_objective_rotates_distance_into_drift():
 def test_steered_pitch_yaw_rollout_scores_on_bumps_and_files_round_trip(tmp_path):
     from snakejax.control.gait import GaitConfig
 
-    # Corner contact: relief contact has its own kernel test (tests/test_relief.py), and its probes
-    # make this worm's bump kernel several times larger to build.
-    spec = dataclasses.replace(sj.WormSpec.pitch_yaw(), relief_contact=False)
+    spec = sj.WormSpec.pitch_yaw()  # relief contact on the bumps, as by default
     lay = sj.ControllerLayout(n_muscles=5, steer_muscles=spec.yaw_muscles)
     theta = np.asarray(lay.sample(jax.random.PRNGKey(0), (3,)), float)
     # Numbers other than 0.5 and 1, so the kernel is this worm's build of the default objective

@@ -107,14 +107,16 @@ def test_resting_worm_on_bumps_starts_clear_and_does_not_creep():
     assert s0.batch_shape == (2,)  # one start per field
     from snakejax.physics.kinematics import forward_kinematics, point_positions
     from snakejax.physics.params import Params
-    from snakejax.physics.relief import probe_geometry
+    from snakejax.physics.relief import probe_geometry, probe_slots
 
     prm = Params(system, 1)
     kin = forward_kinematics(system, s0)
     pts = point_positions(prm, kin)
     corners = np.asarray(pts[2] - terrain.height(pts[0], pts[1])).min(axis=(0, 1))
-    _, _, z, hit, h, _, _, _ = probe_geometry(prm, kin)
-    probes = np.asarray(jnp.where(hit, z - h, np.inf)).min(axis=(0, 1))  # the relief probes' clearance
+    probes = np.inf
+    for di, dj in probe_slots(prm):  # the relief probes' clearance
+        _, _, z, hit, h, _, _, _ = probe_geometry(prm, kin, jnp.int32(di), jnp.int32(dj))
+        probes = np.minimum(probes, np.asarray(jnp.where(hit, z - h, np.inf)).min(axis=0))
     gap = np.minimum(corners, probes)  # per field: the lowest of every contact point
     assert gap.min() >= -1e-9 and gap.max() < 1e-9  # lifted just clear of the relief
     n = 1500

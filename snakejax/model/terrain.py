@@ -71,11 +71,27 @@ class Terrain(eqx.Module):
     """Whether :meth:`peaks` names the relief's peaks (the faces' contact probes,
     :mod:`snakejax.physics.relief`)."""
 
+    def peak_window(self, reach) -> tuple[int, int]:
+        """Half-widths ``(r_x, r_y)`` (static) of the window of lattice cells :meth:`peak` searches
+        around a point for peaks within ``reach``: ``K = (2 r_x + 1)(2 r_y + 1)`` slots; ``(0, 0)``
+        (no slot) for a terrain without peaks (a plane: its corners alone are exact)."""
+        return (0, 0)
+
+    def peak(self, x, y, reach, di, dj):
+        """The peak in slot ``(di, dj)`` of the window around each point (x, y) (integer offsets,
+        scalars, may be traced): ``(c_x, c_y, on)`` of the shape of ``x``, ``on`` marking a real peak
+        within horizontal distance ``reach``."""
+        raise NotImplementedError(f"{type(self).__name__} has no peaks")
+
     def peaks(self, x, y, reach):
-        """The relief's peaks within horizontal distance ``reach`` of the points (x, y):
-        ``(c_x, c_y, on)`` of shape ``(K, *shape)`` (``on`` marks the real ones), or ``None``
-        for a terrain without peaks (a plane: its corners alone are exact)."""
-        return None
+        """Every slot's peak (:meth:`peak`) stacked: ``(c_x, c_y, on)`` of shape ``(K, *shape)``,
+        slots in row-major order of ``(di, dj)``; ``None`` for a terrain without peaks."""
+        rx, ry = self.peak_window(reach)
+        if not self.has_peaks:
+            return None
+        slots = [self.peak(x, y, reach, jnp.int32(di), jnp.int32(dj))
+                 for di in range(-rx, rx + 1) for dj in range(-ry, ry + 1)]
+        return tuple(jnp.stack(v) for v in zip(*slots, strict=True))
 
     def reseeded(self, seed) -> "Terrain":
         """The same terrain family with field ``seed`` (an integer array of any batch shape);
@@ -207,7 +223,7 @@ class Bumps(Terrain):
         seed: which field (uint32): a scalar, or the candidates' batch shape ``(*batch)``
             for one field per candidate.
         peak_width: the width given when the field was made (static): it sets how many
-            lattice cells :meth:`peaks` searches.
+            lattice cells :meth:`peak_window` searches.
 
     The base plane is the slope.
     """
@@ -223,7 +239,7 @@ class Bumps(Terrain):
         self.slope = _scalar("Bumps.slope", slope)
         self.bump_height = _scalar("Bumps.height", height, minimum=0.0)
         self.bump_width = _scalar("Bumps.width", width, positive=True)
-        # How many lattice cells :meth:`peaks` searches is static (set by the width given here),
+        # How many lattice cells :meth:`peak_window` searches is static (set by the width given here),
         # so a traced width (a kernel input) does not change the program.
         self.peak_width = BUMP_WIDTH if isinstance(self.bump_width, jax.core.Tracer) else float(self.bump_width)
         self.density = _scalar("Bumps.density", density, minimum=0.0)
@@ -246,30 +262,25 @@ class Bumps(Terrain):
 
     has_peaks = True
 
-    def peaks(self, x, y, reach):
-        """Every bump centre within ``reach`` of the points (x, y), as ``(c_x, c_y, on)`` of shape
-        ``(K, *shape)``: the ``(2r + 1)²`` lattice cells around the cell holding each point,
-        ``r = ceil(reach / 2W)`` (at most 3; W the width this field was made with,
-        :attr:`peak_width`); ``on`` marks a cell that holds a bump whose centre lies within
-        ``reach`` (horizontally)."""
+    def peak_window(self, reach) -> tuple[int, int]:
+        """``r = ceil(reach / 2W)`` lattice cells each way (1 to 3; W the width this field was made
+        with, :attr:`peak_width`): every bump whose centre lies within ``reach`` of a point is in
+        the ``(2r + 1)²`` cells around the cell holding it."""
+        r = min(3, max(1, math.ceil(float(reach) / (2.0 * self.peak_width))))
+        return (r, r)
+
+    def peak(self, x, y, reach, di, dj):
+        """The bump of lattice cell ``(i + di, j + dj)``, (i, j) the cell holding (x, y): its centre
+        and whether it holds a bump whose centre lies within ``reach`` (horizontally)."""
         x, y = jnp.asarray(x), jnp.asarray(y)
         f = x.dtype
-        r = min(3, max(1, math.ceil(float(reach) / (2.0 * self.peak_width))))
-        w = self.bump_width.astype(f)
-        cell = 2.0 * w
+        cell = 2.0 * self.bump_width.astype(f)
         inv_cell = 1.0 / cell
-        i0 = jnp.floor(x * inv_cell).astype(jnp.int32)
-        j0 = jnp.floor(y * inv_cell).astype(jnp.int32)
-        seed_h = self.seed * _KS
-        cxs, cys, ons = [], [], []
-        for di in range(-r, r + 1):
-            for dj in range(-r, r + 1):
-                cx, cy, amp = self._bump(i0 + di, j0 + dj, cell, seed_h, f)
-                near = (cx - x) ** 2 + (cy - y) ** 2 <= reach * reach
-                cxs.append(cx)
-                cys.append(cy)
-                ons.append(near & (amp > 0))
-        return jnp.stack(cxs), jnp.stack(cys), jnp.stack(ons)
+        i = jnp.floor(x * inv_cell).astype(jnp.int32) + di
+        j = jnp.floor(y * inv_cell).astype(jnp.int32) + dj
+        cx, cy, amp = self._bump(i, j, cell, self.seed * _KS, f)
+        near = (cx - x) ** 2 + (cy - y) ** 2 <= reach * reach
+        return cx, cy, near & (amp > 0)
 
     def _field(self, x, y):
         """Bump height and its gradient (h, h_x, h_y) at (x, y), without the slope."""
@@ -370,33 +381,28 @@ class HeightField(Terrain):
 
     has_peaks = True
 
-    def peaks(self, x, y, reach):
-        """The samples within ``reach`` of the points (x, y) that are strict local maxima of the
-        grid (higher than each of their up to 8 neighbours; :attr:`peak_mask`), as ``(c_x, c_y,
-        on)`` of shape ``(K, *shape)``: the ``(2r + 1)²`` samples around the nearest one,
-        ``r = ceil(reach / spacing)``, at most 4 (on a grid finer than ``reach / 4`` the peaks
-        further than 4 samples from a segment's centre are not probed)."""
+    def peak_window(self, reach) -> tuple[int, int]:
+        """``ceil(reach / spacing)`` samples each way around the nearest sample, at most 4 (on a grid
+        finer than ``reach / 4`` the peaks further than 4 samples from a segment's centre are not
+        probed)."""
+        (dx, dy) = self.spacing
+        return (min(4, max(1, math.ceil(float(reach) / dx))), min(4, max(1, math.ceil(float(reach) / dy))))
+
+    def peak(self, x, y, reach, di, dj):
+        """The sample ``(i + di, j + dj)``, (i, j) the sample nearest (x, y): a peak where it lies
+        in the grid, within ``reach`` and is a strict local maximum (higher than each of its up
+        to 8 neighbours; :attr:`peak_mask`)."""
         x, y = jnp.asarray(x), jnp.asarray(y)
         f = x.dtype
         nx, ny = self.heights.shape
         (x0, y0), (dx, dy) = self.origin, self.spacing
-        mask = self.peak_mask.astype(f).ravel()
-        rx = min(4, max(1, math.ceil(float(reach) / dx)))
-        ry = min(4, max(1, math.ceil(float(reach) / dy)))
-        i0 = jnp.floor((x - x0) / dx + 0.5).astype(jnp.int32)  # the nearest sample
-        j0 = jnp.floor((y - y0) / dy + 0.5).astype(jnp.int32)
-        cxs, cys, ons = [], [], []
-        for di in range(-rx, rx + 1):
-            for dj in range(-ry, ry + 1):
-                i, j = i0 + di, j0 + dj
-                inside = (i >= 0) & (i < nx) & (j >= 0) & (j < ny)
-                k = jnp.clip(i, 0, nx - 1) * ny + jnp.clip(j, 0, ny - 1)
-                cx, cy = x0 + i.astype(f) * dx, y0 + j.astype(f) * dy
-                near = (cx - x) ** 2 + (cy - y) ** 2 <= reach * reach
-                cxs.append(cx)
-                cys.append(cy)
-                ons.append(inside & near & (mask[k] > 0.5))
-        return jnp.stack(cxs), jnp.stack(cys), jnp.stack(ons)
+        i = jnp.floor((x - x0) / dx + 0.5).astype(jnp.int32) + di
+        j = jnp.floor((y - y0) / dy + 0.5).astype(jnp.int32) + dj
+        inside = (i >= 0) & (i < nx) & (j >= 0) & (j < ny)
+        k = jnp.clip(i, 0, nx - 1) * ny + jnp.clip(j, 0, ny - 1)
+        cx, cy = x0 + i.astype(f) * dx, y0 + j.astype(f) * dy
+        near = (cx - x) ** 2 + (cy - y) ** 2 <= reach * reach
+        return cx, cy, inside & near & (self.peak_mask.astype(f).ravel()[k] > 0.5)
 
     def _surface(self, x, y):
         """(h, h_x, h_y) of the bicubic at (x, y)."""

@@ -29,6 +29,7 @@ from __future__ import annotations
 import math
 from typing import TYPE_CHECKING
 
+import jax
 import jax.numpy as jnp
 
 from . import algebra as al
@@ -47,22 +48,33 @@ def has_relief(prm: Params) -> bool:
     return bool(prm.system.spec.relief_contact) and prm.slope is None and prm.terrain.has_peaks
 
 
-def probe_geometry(prm: Params, kin: Kinematics):
-    """The probes' geometry: ``(cx, cy, z, hit, h, n, dx, dy)``, each ``(K, nb, *batch)`` (``n``
-    three of them): peak position, height of the box's lowest point above it, whether the
-    vertical line meets the box at a real peak, ground height and normal at the peak, and the
-    peak's horizontal offset from the COM."""
+def probe_slots(prm: Params) -> list[tuple[int, int]]:
+    """The ``K`` probe slots ``(di, dj)`` of every segment (static): the window of lattice cells
+    around the segment's centre that holds every peak within its reach (half the space diagonal)."""
+    rx, ry = prm.terrain.peak_window(_reach(prm))
+    return [(di, dj) for di in range(-rx, rx + 1) for dj in range(-ry, ry + 1)]
+
+
+def _reach(prm: Params) -> float:
+    return 0.5 * prm.side * math.sqrt(3.0)
+
+
+def probe_geometry(prm: Params, kin: Kinematics, di, dj):
+    """One probe slot's geometry on every segment: ``(cx, cy, z, hit, h, n, dx, dy)``, each
+    ``(nb, *batch)`` (``n`` three of them): peak position, height of the box's lowest point above
+    it, whether the vertical line meets the box at a real peak, ground height and normal at the
+    peak, and the peak's horizontal offset from the COM.  ``(di, dj)`` is the slot (integer
+    scalars, may be traced; :func:`probe_slots`)."""
     half = 0.5 * prm.side
-    reach = half * math.sqrt(3.0)
+    reach = _reach(prm)
     R, p = kin.Rst, kin.pst
-    cx, cy, on = prm.terrain.peaks(p[0], p[1], reach)  # (K, nb, *batch)
-    e = lambda x: x[None]  # (nb, *batch) -> (1, nb, *batch)  # noqa: E731
-    dx, dy = cx - e(p[0]), cy - e(p[1])
+    cx, cy, on = prm.terrain.peak(p[0], p[1], reach, di, dj)  # (nb, *batch)
+    dx, dy = cx - p[0], cy - p[1]
     # The line X(t) = (c_x, c_y, t) in the box frame: o + t u, o = Rᵀ (c_x, c_y, 0) − Rᵀ p, u = Rᵀ e_z.
-    o = [e(R[0][a]) * dx + e(R[1][a]) * dy - e(R[2][a] * p[2]) for a in range(3)]
+    o = [R[0][a] * dx + R[1][a] * dy - R[2][a] * p[2] for a in range(3)]
     t_in = t_out = None
     for a in range(3):
-        u = e(R[2][a])
+        u = R[2][a]
         parallel = jnp.abs(u) <= _PARALLEL
         inv = 1.0 / jnp.where(parallel, 1.0, u)
         t1, t2 = (-half - o[a]) * inv, (half - o[a]) * inv
@@ -77,25 +89,43 @@ def probe_geometry(prm: Params, kin: Kinematics):
     return cx, cy, z, hit, h, n, dx, dy
 
 
+def _over_slots(prm: Params, step, init):
+    """Fold ``carry = step(carry, di, dj)`` over the probe slots in a ``lax.scan`` (one loop in
+    the fused kernel, not ``K`` copies of the probe), the slot's offsets carried along."""
+    slots = probe_slots(prm)
+    r0, c0 = slots[0]
+
+    def body(carry, _):
+        acc, di, dj = carry
+        acc = step(acc, di, dj)
+        wrap = dj + 1 > -c0
+        return (acc, jnp.where(wrap, di + 1, di), jnp.where(wrap, jnp.int32(c0), dj + 1)), None
+
+    (acc, _, _), _ = jax.lax.scan(body, (init, jnp.int32(r0), jnp.int32(c0)), None, length=len(slots))
+    return acc
+
+
 def relief_gap(prm: Params, kin: Kinematics):
     """How far (vertically, ≥ 0) the deepest probe of each candidate is inside the relief:
     ``(*batch)``; the start pose is lifted by it."""
-    _, _, z, hit, h, _, _, _ = probe_geometry(prm, kin)
-    return jnp.maximum(jnp.max(jnp.where(hit, h - z, 0.0), axis=(0, 1)), 0.0)
+    def step(gap, di, dj):
+        _, _, z, hit, h, _, _, _ = probe_geometry(prm, kin, di, dj)
+        return jnp.maximum(gap, jnp.max(jnp.where(hit, h - z, 0.0), axis=0))
+
+    return _over_slots(prm, step, jnp.zeros_like(kin.pst[2][0]))
 
 
-def relief_points(prm: Params, kin: Kinematics):
-    """Every probe's contact: ``(pos, n, F, d, touching, depth)`` with the world point ``pos`` (3),
-    ground normal ``n`` (3), world force ``F`` (3), its offset ``d`` (3) from the segment's COM,
-    ``touching`` and penetration ``depth``, each ``(K, nb, *batch)``."""
+def probe_contact(prm: Params, kin: Kinematics, di, dj):
+    """One probe slot's contact on every segment: ``(pos, n, F, d, touching, depth)`` with the
+    world point ``pos`` (3), ground normal ``n`` (3), world force ``F`` (3), its offset ``d`` (3)
+    from the segment's COM, ``touching`` and penetration ``depth``, each ``(nb, *batch)``."""
     R, p = kin.Rst, kin.pst
-    e = lambda x: x[None]  # noqa: E731
-    cx, cy, z, hit, h, n, dx, dy = probe_geometry(prm, kin)
+    cx, cy, z, hit, h, n, dx, dy = probe_geometry(prm, kin, di, dj)
     depth = (h - z) * n[2]
     touching = hit & (depth > 0)
-    d = [dx, dy, z - e(p[2])]  # probe point relative to the COM, world axes
-    w = [e(al.dot(R[a], kin.vst[:3])) for a in range(3)]  # world angular velocity
-    v = [e(al.dot(R[a], kin.vst[3:])) for a in range(3)]
+    d = [dx, dy, z - p[2]]  # probe point relative to the COM, world axes
+    w = [al.dot(R[a], kin.vst[:3]) for a in range(3)]  # world angular velocity
+    v = [al.dot(R[a], kin.vst[3:]) for a in range(3)]
     wxd = al.cross(w, d)
     vp = [v[a] + wxd[a] for a in range(3)]
     vn = al.dot(vp, n)
@@ -106,16 +136,34 @@ def relief_points(prm: Params, kin: Kinematics):
     return [cx, cy, z], list(n), F, d, touching, depth
 
 
+def relief_points(prm: Params, kin: Kinematics):
+    """Every probe's contact (:func:`probe_contact`), slots stacked first: each ``(K, nb, *batch)``
+    (for drawing; the dynamics fold the slots in :func:`relief_forces`)."""
+    slots = [probe_contact(prm, kin, jnp.int32(di), jnp.int32(dj)) for di, dj in probe_slots(prm)]
+    shape = jnp.shape(slots[0][4])
+
+    def stack(get):
+        return jnp.stack([jnp.broadcast_to(jnp.asarray(get(s)), shape) for s in slots])
+
+    pos, n, F, d = ([stack(lambda s, i=i, a=a: s[i][a]) for a in range(3)] for i in range(4))
+    return pos, n, F, d, stack(lambda s: s[4]), stack(lambda s: s[5])
+
+
 def relief_forces(prm: Params, kin: Kinematics):
     """World forces and moments of every segment's peak probes (module doc).
 
     Returns ``(F, M, depth)``: the total force on each segment (three ``(nb, *batch)``
     arrays, world axes), its moment about the segment's COM (the same) and each candidate's
-    deepest probe penetration ``(*batch)`` (≥ 0).
+    deepest probe penetration ``(*batch)`` (≥ 0).  The slots are summed in one loop
+    (:func:`_over_slots`), rematerialised for reverse mode, so a gradient stores nothing per slot.
     """
-    _, _, F, d, touching, depth = relief_points(prm, kin)
-    M = al.cross(d, F)
-    Fsum = [jnp.sum(x, axis=0) for x in F]
-    Msum = [jnp.sum(x, axis=0) for x in M]
-    deepest = jnp.max(jnp.where(touching, depth, 0.0), axis=(0, 1))
-    return Fsum, Msum, deepest
+    def step(acc, di, dj):
+        Fs, Ms, deepest = acc
+        _, _, F, d, touching, depth = probe_contact(prm, kin, di, dj)
+        M = al.cross(d, F)
+        return ([Fs[a] + F[a] for a in range(3)], [Ms[a] + M[a] for a in range(3)],
+                jnp.maximum(deepest, jnp.max(jnp.where(touching, depth, 0.0), axis=0)))
+
+    like = jnp.zeros_like(kin.pst[0])
+    fold = jax.checkpoint(lambda: _over_slots(prm, step, ([like] * 3, [like] * 3, jnp.zeros_like(like[0]))))
+    return fold()
