@@ -266,7 +266,9 @@ def test_mujoco_reference_quick_scores_in_both_witnesses_and_resumes(tmp_path):
 
 
 def test_collision_cost_quick_reports_both_bodies_in_both_engines(tmp_path):
-    _run("collision_cost.py", "--out", str(tmp_path))
+    # A tent gait that folds through itself on the permeable body: its kernels are a quarter the
+    # size of the wave gait's (the script's default), the cost question is the same.
+    _run("collision_cost.py", "--gait", "docs/data/permeable_gaits/default_seed0.json", "--out", str(tmp_path))
     doc = json.loads((tmp_path / "collision_cost.json").read_text())
     rows = doc["results"]
     assert {(r["engine"], r["body"]) for r in rows} == {(e, b) for e in ("kernel", "mujoco") for b in ("solid", "permeable")}
@@ -276,8 +278,20 @@ def test_collision_cost_quick_reports_both_bodies_in_both_engines(tmp_path):
     assert doc["machine"]["cpu_model"] and doc["machine"]["vector_isa"]
 
 
+def test_relief_cost_quick_times_both_contact_models(tmp_path):
+    # A gait on the permeable body: small kernels to build (the cost question is the same).
+    _run("relief_cost.py", "--gait", "docs/controllers/slope02_wave_seed1.json", "--out", str(tmp_path))
+    doc = json.loads((tmp_path / "relief_cost.json").read_text())
+    rows = doc["results"]
+    assert {(r["workload"], r["contact"]) for r in rows} == {("gait", "corners"), ("gait", "relief")}
+    assert all(r["candidate_steps_per_s"] > 0 and r["library_bytes"] > 0 for r in rows)
+    assert 0 < doc["summary"]["gait"]["relief_vs_corners_wall_2thr"] < 2
+    assert doc["machine"]["cpu_model"] and doc["machine"]["vector_isa"]
+
+
 def test_contact_probe_quick_scores_one_gait_in_both_engines(tmp_path):
-    _run("contact_probe.py", "--out", str(tmp_path))
+    # The gait of the MuJoCo reference's quick test: one kernel for both.
+    _run("contact_probe.py", "--controller", "docs/controllers/slope02_wave_seed1.json", "--out", str(tmp_path))
     doc = json.loads((tmp_path / "contact_probe.json").read_text())
     rows = doc["rows"]
     assert [(r["engine"], r["setting"]) for r in rows] == [
