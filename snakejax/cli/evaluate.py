@@ -4,7 +4,8 @@
     snakejax evaluate [--controller] lee2009|PATH.json [--slope S] [--friction MU] [--dt DT]
         [--terrain flat|slope|bumps --bump-height H --bump-width W --terrain-seed S --terrains K]
         [--heading DEG] [--body solid|permeable] [--march-time S --max-pause S --cycles N]
-        [--nudges K [--nudge-scale 1e-6] [--nudge-seed 0] [--model-ranges shipped|none|name=lo:hi,...]] [--json]
+        [--nudges K [--nudge-scale 1e-6] [--nudge-seed 0] [--model-ranges shipped|none|name=lo:hi,...]]
+        [--chaos K] [--json]
 
 A ``snakejax train`` run folder is re-scored with the run's own plan (its ``config.json``): the
 best controller's nominal score and its mean over the same fresh nudged copies the run re-scored
@@ -31,6 +32,14 @@ mean, standard deviation, median and range under ``"nudged"`` (blown-up copies a
 and left out of the statistics).  With ``--model-ranges`` every nudged copy also runs in its
 own model variation drawn from the ranges (:class:`~snakejax.model.variation.ModelRanges`;
 the same stream for the same ``--nudge-seed``): the expected speed over nudges and models.
+
+``--chaos K`` measures how chaotic the gait is on this very objective
+(:func:`snakejax.task.chaos.gait_chaos`, float64, the JAX engine, the first field): K random
+start-state perturbations of the body's shape and velocities (attitude about horizontal axes,
+base velocities, hinge angles and rates; position and heading are neutral) and K random
+controller directions pushed through the rollout as tangents.  ``"chaos"`` holds the largest
+finite-time Lyapunov exponent (1/s; negative: perturbations die out), the amplification
+``exp(λ · horizon)``, and how much ‖∇ mean speed‖ grows from the first cycle to the horizon.
 """
 
 from __future__ import annotations
@@ -56,6 +65,7 @@ from .options import (
 )
 
 MAX_NUDGES = 2**20
+MAX_CHAOS = 64
 """Most nudged copies one ``snakejax evaluate`` scores (they are held in memory at once)."""
 
 
@@ -86,6 +96,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--model-ranges", default="none", metavar="RANGES",
                         help="run every nudged copy in its own model drawn from these ranges ('shipped', 'none' or "
                              "name=lo:hi,... over stiffness, damping, friction, mass, torque; default none)")
+    parser.add_argument("--chaos", type=int, default=0, metavar="K",
+                        help="also measure the gait's chaos from K random perturbations of the start state and K "
+                             "controller directions: Lyapunov exponent, gradient growth (float64; default 0: off)")
     parser.add_argument("--json", action="store_true", help="print one JSON object instead of text")
     from ..engine.distributed import add_arguments as add_process_arguments
 
@@ -122,6 +135,8 @@ def run(args: argparse.Namespace) -> int:
         raise ValueError(f"--nudges must be in [0, {MAX_NUDGES:,}], got {args.nudges}")
     if not (math.isfinite(args.nudge_scale) and args.nudge_scale > 0):
         raise ValueError(f"--nudge-scale must be positive and finite, got {plain(args.nudge_scale)}")
+    if not 0 <= args.chaos <= MAX_CHAOS:
+        raise ValueError(f"--chaos must be in [0, {MAX_CHAOS}] directions, got {args.chaos}")
     if args.stiffness is not None and not (math.isfinite(args.stiffness) and args.stiffness > 0):
         raise ValueError(f"--stiffness must be positive and finite, got {plain(args.stiffness)}")
     from ..model.variation import ModelRanges
@@ -209,6 +224,8 @@ def run(args: argparse.Namespace) -> int:
             "median": float(np.median(sc)) if sc.size else None,
             "min": float(sc.min()) if sc.size else None, "max": float(sc.max()) if sc.size else None,
         }
+    if args.chaos and not result["blew_up"]:
+        result["chaos"] = _chaos(saved, terrain, ground, args)
     if not current().is_main:  # a multi-process run: process 0 prints
         return 1 if result["blew_up"] else 0
     if changes:  # one line, so an old gait is never silently scored on a new body
@@ -243,6 +260,11 @@ def run(args: argparse.Namespace) -> int:
             models = "" if nd["model_ranges"] == "none" else f", models {nd['model_ranges']}"
             print(f"nudged ×{nd['count']} ({nd['scale']:g}{models})  mean {nd['mean']:.4g} ± {nd['std']:.3g}  median "
                   f"{nd['median']:.4g}  range [{nd['min']:.4g}, {nd['max']:.4g}]  fell {nd['fell']}, blew up {nd['blew_up']}")
+        ch = result.get("chaos")
+        if ch and not ch["blew_up"]:
+            print(f"chaos ({ch['directions']} directions)  Lyapunov exponent {ch['lyapunov_per_s']:.3g} /s  "
+                  f"(×{ch['amplification']:.3g} over {ch['horizon_s']:g} s)  ‖∇ mean speed‖ grows "
+                  f"×{ch['gradient_growth']:.3g} from the first cycle to the horizon")
     return 1 if result["blew_up"] else 0
 
 
@@ -296,3 +318,26 @@ def _mean_record(recs: list[dict]) -> dict:
     if out["blew_up"]:
         out["score"] = out["surrogate"] = None
     return out
+
+
+def _chaos(saved, terrain, ground, args) -> dict:
+    """The ``"chaos"`` record of ``--chaos K`` (module doc), on the first field."""
+    import jax
+    import jax.numpy as jnp
+
+    from ..engine.ground import ground_system
+    from ..model.system import ContactParams
+    from ..task.chaos import gait_chaos
+    from ..task.objective import horizon_steps
+
+    jax.config.update("jax_enable_x64", True)  # tangents grow by many orders of magnitude
+    if getattr(terrain, "seeded", False) and np.ndim(terrain.seed) > 0:
+        terrain = terrain.reseeded(jnp.asarray(np.asarray(terrain.seed).ravel()[0]))
+    contact = ground.get("contact") or ContactParams()
+    system = ground_system(saved.spec, contact, terrain, jnp.float64)
+    every = 100
+    n = -(-horizon_steps(ground["config"], args.dt) // every) * every
+    r = gait_chaos(system, saved.params, args.dt, n, saved.layout, ground["config"], directions=args.chaos)
+    return {"directions": int(args.chaos), "horizon_s": n * args.dt, "blew_up": r.blew_up,
+            "lyapunov_per_s": r.lyapunov, "amplification": r.amplification, "gradient_growth": r.growth,
+            "coordinates": "attitude (roll, pitch), base angular and linear velocity, hinge angles and rates"}

@@ -29,6 +29,7 @@ from ..control.controller import ControllerLayout
 from ..control.gait import GaitConfig, MarchPause
 from ..model.state import broadcast_state
 from ..model.system import System
+from ..physics import algebra as al
 from ..physics.kinematics import initial_state
 from ..physics.quantities import center_of_mass
 from ..physics.simulate import simulate
@@ -141,3 +142,128 @@ def slice_points(theta: ArrayLike, directions: ArrayLike, offsets: ArrayLike) ->
     if d.ndim != 2 or d.shape[1] != th.shape[-1]:
         raise ValueError(f"directions must have shape (D, {th.shape[-1]}), got {d.shape}")
     return th[None, None, :] + t[None, :, None] * d[:, None, :]
+
+
+# -- chaos of a gait on the objective itself ----------------------------------------------------
+
+SHAPE_VELOCITY = ("attitude (roll, pitch)", "base angular velocity", "base velocity", "hinge angles", "hinge rates")
+"""The coordinates whose perturbations :func:`gait_chaos` follows: everything but the base
+position and heading, which the ground's symmetries make neutral."""
+
+
+class GaitChaos(eqx.Module):
+    """Output of :func:`gait_chaos` (numpy leaves).
+
+    Attributes:
+        time: (H,) record times (s).
+        state_norm: (K, H) norm of each start-state tangent over the shape-and-velocity
+            coordinates (:data:`SHAPE_VELOCITY`; rad, rad/s and length/s together).
+        lyapunov: the largest finite-time Lyapunov exponent (1/s): the least-squares slope of
+            the direction-averaged ``log state_norm`` over the horizon (:func:`lyapunov_fit`).
+            Negative: perturbations of the body's shape and velocities die out.
+        amplification: ``exp(lyapunov · horizon)``, how much such a perturbation grows.
+        grad_norm: (H,) ``‖∇v(t)‖``, the gradient of the mean speed ``v(t) = (x(t) − x(0)) / t``
+            with respect to the controller, estimated from its K random unit directions
+            (:func:`gradient_norm_estimate`; per parameter unit).
+        growth: ``‖∇v‖`` at the horizon over ``‖∇v‖`` after the first cycle (horizon / cycles).
+        blew_up: the simulation failed (then nothing here is meaningful).
+    """
+
+    time: np.ndarray
+    state_norm: np.ndarray
+    lyapunov: float
+    amplification: float
+    grad_norm: np.ndarray
+    growth: float
+    blew_up: bool
+
+
+def _shape_velocity(states) -> list:
+    """The leaves of ``states`` whose tangents :func:`gait_chaos` measures: ``[quat, vel, q, qd]``.
+    The attitude enters as its world-frame rotation's horizontal components
+    (:func:`_attitude_tangent`; a heading change rotates them, keeping their norm)."""
+    return [states.quat, states.vel, states.q, states.qd]
+
+
+def _attitude_tangent(quat, dquat):
+    """World-frame rotation vector of a quaternion tangent: the vector part of ``2 δq ⊗ q*``."""
+    conj = [quat[0], -quat[1], -quat[2], -quat[3]]
+    return [2.0 * c for c in al.quat_mul(list(dquat), conj)[1:]]
+
+
+def gait_chaos(
+    system: System,
+    theta: Float[ArrayLike, " P"],
+    dt: float,
+    n_steps: int,
+    layout: ControllerLayout | None = None,
+    config=None,
+    directions: int = 8,
+    record_every: int = 100,
+    seed: int = 0,
+) -> GaitChaos:
+    """How chaotic a gait is on the objective's own rollout (march/pause gait, ``config``).
+
+    Pushes ``directions`` random start-state tangents (unit norm over
+    :data:`SHAPE_VELOCITY`: attitude about horizontal world axes, base velocities, hinge angles
+    and rates; position, heading and the friction anchors untouched) and ``directions`` random
+    unit controller tangents through :func:`snakejax.task.objective.rollout` in one
+    ``jax.jvp`` (2K lanes of the same primal), recording every ``record_every`` steps.
+
+    Args:
+        theta: (P,) controller; n_steps: a multiple of ``record_every`` (the horizon).
+        config: :class:`snakejax.task.objective.ObjectiveConfig` (default: the original's).
+        seed: of the random directions.
+    """
+    from .objective import ObjectiveConfig, rollout
+
+    layout = ControllerLayout(n_muscles=system.spec.n_muscles) if layout is None else layout
+    config = ObjectiveConfig() if config is None else config
+    if directions < 1:
+        raise ValueError(f"directions must be a positive integer, got {directions}")
+    if record_every < 1 or n_steps % record_every:
+        raise ValueError(f"record_every must be a positive integer dividing n_steps={n_steps}, got {record_every}")
+    f = system.dtype
+    K = int(directions)
+    theta = jnp.asarray(theta, f)
+    if theta.shape != (layout.n_params,):
+        raise ValueError(f"theta must have shape ({layout.n_params},), got {theta.shape}")
+    s0 = broadcast_state(initial_state(system), (2 * K,))
+    k_att, k_vel, k_q, k_qd, k_th = jax.random.split(jax.random.PRNGKey(seed), 5)
+    nj = system.spec.n_joints
+    # Start-state tangents, lanes 0..K-1: a world-frame tilt (x, y) and the velocities.
+    phi = jax.random.normal(k_att, (2, K), f)
+    dvel = jax.random.normal(k_vel, (6, K), f)
+    dq = jax.random.normal(k_q, (nj, K), f)
+    dqd = jax.random.normal(k_qd, (nj, K), f)
+    norm = jnp.sqrt(jnp.sum(phi**2, 0) + jnp.sum(dvel**2, 0) + jnp.sum(dq**2, 0) + jnp.sum(dqd**2, 0))
+    phi, dvel, dq, dqd = phi / norm, dvel / norm, dq / norm, dqd / norm
+    q0 = [s0.quat[i, :K] for i in range(4)]
+    dquat = [0.5 * c for c in al.quat_mul([jnp.zeros_like(phi[0]), phi[0], phi[1], jnp.zeros_like(phi[0])], q0)]
+    pad = lambda x: jnp.concatenate([x, jnp.zeros_like(x)], axis=-1)  # noqa: E731  # lanes K..2K-1: none
+    ds = jax.tree_util.tree_map(jnp.zeros_like, s0)
+    ds = eqx.tree_at(lambda s: (s.quat, s.vel, s.q, s.qd), ds, (pad(jnp.stack(dquat)), pad(dvel), pad(dq), pad(dqd)))
+    # Controller tangents, lanes K..2K-1: random unit directions.
+    dth = jnp.concatenate([jnp.zeros((K, theta.size), f), random_directions(k_th, K, theta.size, f)])
+    thetas = jnp.broadcast_to(theta, (2 * K, theta.size))
+    def run(state, th):
+        out, states = rollout(system, th, dt, n_steps, layout, config, state=state, record_every=record_every)
+        frames = jax.tree_util.tree_map(lambda v: jnp.moveaxis(v, 0, -2), states)  # batch (H, 2K)
+        return (center_of_mass(system, frames)[0], _shape_velocity(frames)), (frames.time[:, 0], out.blew_up[0])
+
+    (x, sv), (dx, dsv), (times, blew) = jax.jvp(run, (s0, thetas), (ds, dth), has_aux=True)
+    # Start-state tangents (lanes 0..K-1): the attitude's horizontal world components, the rest as they are.
+    quat, dquat_t = [sv[0][i, :, :K] for i in range(4)], [dsv[0][i, :, :K] for i in range(4)]
+    att = _attitude_tangent(quat, dquat_t)[:2]
+    sq = sum(a * a for a in att) + sum(jnp.sum(v[..., :K] ** 2, axis=0) for v in dsv[1:])  # (H, K)
+    state_norm = np.sqrt(np.asarray(sq, float)).T
+    t = np.asarray(times, float)
+    horizon = n_steps * float(dt)
+    lam = lyapunov_fit(t, state_norm)
+    # Controller tangents (lanes K..2K-1): the mean speed's directional derivatives.
+    elapsed = np.where(t > 0, t, np.nan)
+    dv = np.asarray(dx, float)[:, K:] / elapsed[:, None]  # (H, K)
+    grad_norm = gradient_norm_estimate(dv, theta.size)
+    first = int(np.argmin(np.abs(t - horizon / config.n_cycles)))
+    return GaitChaos(time=t, state_norm=state_norm, lyapunov=lam, amplification=float(np.exp(lam * horizon)),
+                     grad_norm=grad_norm, growth=float(grad_norm[-1] / grad_norm[first]), blew_up=bool(blew))
