@@ -103,29 +103,33 @@ def objective_config(quick: bool = False, march_time=None, max_pause=None, n_cyc
 
 def parse_floats(text: str, flag: str) -> list[float]:
     """``"a,b,c"`` or a range ``"start:stop:step"`` (stop included) → list of floats."""
+    from snakejax.cli.options import comma_list
+
     text = text.strip()
+    if ":" not in text:
+        try:
+            return comma_list(text, flag)
+        except ValueError as e:
+            raise SystemExit(str(e)) from None
     try:
-        if ":" in text:
-            a, b, s = (float(x) for x in text.split(":"))
-            if not s > 0:
-                raise ValueError
-            n = int(math.floor((b - a) / s + 1e-9)) + 1
-            return [round(a + i * s, 12) for i in range(n)]
-        vals = [float(x) for x in text.split(",") if x.strip()]
+        a, b, s = (float(x) for x in text.split(":"))
+        if not s > 0:
+            raise ValueError
     except ValueError:
         raise SystemExit(f"{flag}: expected comma-separated numbers or start:stop:step, got {text!r}") from None
-    if not vals:
-        raise SystemExit(f"{flag} is empty")
-    return vals
+    n = int(math.floor((b - a) / s + 1e-9)) + 1
+    return [round(a + i * s, 12) for i in range(n)]
 
 
 def parse_ints(text: str, flag: str) -> list[int]:
     """``"a,b,c"`` → list of positive integers."""
+    from snakejax.cli.options import comma_list
+
     try:
-        vals = [int(x) for x in text.split(",") if x.strip()]
-    except ValueError:
-        raise SystemExit(f"{flag}: expected comma-separated integers, got {text!r}") from None
-    if not vals or min(vals) < 1:
+        vals = comma_list(text, flag, int)
+    except ValueError as e:
+        raise SystemExit(str(e)) from None
+    if min(vals) < 1:
         raise SystemExit(f"{flag}: expected positive integers, got {text!r}")
     return vals
 

@@ -9,8 +9,8 @@ self-collision, joint-limit constraint and contact, driven every step by snakeja
 code) with each contact model of ``--contacts`` (``default``: MuJoCo's default soft contact;
 ``stiff``: a 5-ms contact time constant), and by ODE at ``--ode-dt`` (1 ms;
 :func:`snakejax.witness.ode.ode_evaluate`: box–box self-collision, ODE's stops and LCP solver;
-planes only; left out with one line where libode is missing, or with ``--no-ode``).  The ground is ``--terrain`` (flat, ``--slope S``, or
-bumps: MuJoCo gets a height field sampled from the same field, seed ``--terrain-seed``).
+left out with one line where libode is missing, or with ``--no-ode``).  The ground is ``--terrain`` (flat, ``--slope S``, or
+bumps: MuJoCo and ODE each get a height field sampled from the same field, seed ``--terrain-seed``).
 
 Rows go to ``scores.csv`` in ``--out`` as each (controller, engine) finishes, so a killed run
 resumes where it stopped; ``summary.json`` holds, per controller and engine, the mean, std and
@@ -134,7 +134,7 @@ def main(argv=None):
     done = {(r["controller"], r["terrain"], r["engine"]) for r in common.read_csv(csv_path)}
     t_start = time.time()
     ode_reason = None if args.no_ode else ode.ode_unavailable()
-    use_ode = not args.no_ode and ode_reason is None and kind != "bumps"
+    use_ode = not args.no_ode and ode_reason is None
     if ode_reason and not args.no_ode:
         print(f"ODE left out: {ode_reason}")
     for label, saved in common.controllers_from_args(items):

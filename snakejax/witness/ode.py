@@ -4,15 +4,21 @@ driven and scored by snakejax's own code (:mod:`snakejax.witness.loop`).
 The model (``ode_world.cc``, compiled at first use against the system's libode, Debian's
 ``libode-dev``, and cached like the kernel): the spec's boxes, masses (inertia m a²/6), hinges
 (pitch or yaw, at ``hinge_height`` above the shared face centre), explicit viscous joint damping,
-ODE's hinge stops at ±``joint_limit``; box–plane contact with the ground plane of the terrain's
-slope (up to 4 points a box) and, with self-collision, box–box contact between every
-non-adjacent pair (up to 8 points); ``dContactApprox1`` friction with μ; the big-matrix stepper
+ODE's hinge stops at ±``joint_limit``; the ground: on a :class:`~snakejax.model.terrain.Plane`
+the plane of its slope (box–plane contact, up to 4 points a box), on
+:class:`~snakejax.model.terrain.Bumps` or a :class:`~snakejax.model.terrain.HeightField` an ODE
+height field of ``Terrain.height`` sampled on a square grid about the origin
+(:func:`snakejax.model.mjcf.terrain_hfield`, as MuJoCo's witness: spacing 0.05, half side 30
+length units, :class:`OdeSetup`; no ground beyond it), which ODE interpolates linearly over two
+triangles a cell (box–height-field contact: the first 16 points a box that ODE reports, box
+corners under a triangle's plane, then grid points inside the box); with self-collision, box–box contact between
+every non-adjacent pair (up to 8 points); ``dContactApprox1`` friction with μ; the big-matrix stepper
 ``dWorldStep`` (its solver messages, such as "LCP internal error", are counted by
 :func:`solver_messages`, not printed).  Contacts are soft, each the spring-damper (k, c) of snakejax's laws at the
 step h, ``ERP = h k / (h k + c)``, ``CFM = 1 / (h k + c)``: the ground's
-:class:`~snakejax.model.system.ContactParams` (k = 5000, c = 35.4 per point) and the segments'
-:class:`~snakejax.model.system.SelfContact` (k = 1e5, c = 158); the solver, the contact points
-and the friction cone are ODE's own.  Planes only (no height fields).
+:class:`~snakejax.model.system.ContactParams` (k = 5000, c = 35.4 per point, plane and height
+field alike) and the segments' :class:`~snakejax.model.system.SelfContact` (k = 1e5, c = 158);
+the solver, the contact points and the friction cone are ODE's own.  Other terrains are refused.
 """
 
 from __future__ import annotations
@@ -27,10 +33,11 @@ import numpy as np
 from jaxtyping import ArrayLike, Float
 
 from ..control.controller import ControllerLayout
+from ..model.mjcf import HField, terrain_hfield
 from ..model.spec import WormSpec
 from ..model.state import State
 from ..model.system import ContactParams, SelfContact, make_system
-from ..model.terrain import Plane, Terrain
+from ..model.terrain import Bumps, HeightField, Plane, Terrain
 from ..physics.kinematics import Kinematics
 from ..physics.params import Params
 from ..task.objective import ObjectiveConfig, Outcome
@@ -57,11 +64,15 @@ class OdeSetup:
         dt: ODE's step (s).
         self_collision: non-adjacent segments collide.
         stops: ODE's hinge stops at ±``spec.joint_limit``.
+        hfield_spacing: grid step of the height field sampled from a terrain with relief (length units).
+        hfield_half_extent: the sampled square's half side about the origin (length units).
     """
 
     dt: float = 1e-3
     self_collision: bool = True
     stops: bool = True
+    hfield_spacing: float = 0.05
+    hfield_half_extent: float = 30.0
 
     def __post_init__(self):
         if not (isinstance(self.dt, (int, float)) and math.isfinite(self.dt) and self.dt > 0):
@@ -86,16 +97,19 @@ def library() -> ctypes.CDLL:
         text = str(e)
         if "ode/ode.h" in text:
             raise OdeUnavailable("ODE headers not found (ode/ode.h): install libode-dev") from None
-        if "-lode" in text:
+        if "cannot find -lode" in text or "cannot find -l ode" in text:  # the linker's words, not the command line
             raise OdeUnavailable("ODE library not found (libode.so): install libode-dev") from None
         raise OdeUnavailable(f"building the ODE driver failed: {text.splitlines()[0]}") from None
     lib = ctypes.CDLL(str(path))
     dbl, vp = ctypes.POINTER(ctypes.c_double), ctypes.c_void_p
-    lib.ow_create.argtypes, lib.ow_create.restype = [ctypes.POINTER(_Config), dbl, ctypes.c_int], vp
+    i32, f64 = ctypes.c_int, ctypes.c_double
+    lib.ow_create.argtypes = [ctypes.POINTER(_Config), dbl, i32, dbl, i32, i32, f64, f64, f64]
+    lib.ow_create.restype = vp
     lib.ow_destroy.argtypes, lib.ow_destroy.restype = [vp], None
     lib.ow_set_bodies.argtypes, lib.ow_set_bodies.restype = [vp, ctypes.c_int, dbl, dbl, dbl, dbl], None
     lib.ow_get.argtypes, lib.ow_get.restype = [vp, ctypes.c_int, dbl, dbl, dbl, dbl, dbl, dbl], None
     lib.ow_step.argtypes, lib.ow_step.restype = [vp, ctypes.c_int, dbl, ctypes.c_double], ctypes.c_int
+    lib.ow_ground_ray.argtypes, lib.ow_ground_ray.restype = [vp, i32, f64, f64, f64, f64], f64
     lib.ow_messages.argtypes, lib.ow_messages.restype = [], ctypes.c_long
     if lib.ow_config_size() != ctypes.sizeof(_Config):
         raise OdeUnavailable("the ODE driver's layout does not match snakejax.witness.ode (stale build?)")
@@ -120,13 +134,22 @@ def _ptr(a: np.ndarray):
     return a.ctypes.data_as(ctypes.POINTER(ctypes.c_double))
 
 
+def ode_ground(terrain: Terrain, setup: OdeSetup) -> HField | None:
+    """None for a :class:`Plane` (ODE's plane of its slope), else the terrain sampled for ODE's height
+    field; ``ValueError`` for a terrain ODE cannot take."""
+    if isinstance(terrain, Plane):
+        return None
+    if isinstance(terrain, (Bumps, HeightField)):
+        return terrain_hfield(terrain, half_extent=setup.hfield_half_extent, spacing=setup.hfield_spacing)
+    raise ValueError(f"the ODE witness takes a Plane, Bumps or HeightField terrain, got {type(terrain).__name__}")
+
+
 class OdeEngine(Engine):
     """B copies of the worm in ODE (one world each)."""
 
     def __init__(self, spec: WormSpec, terrain: Terrain, friction: float, setup: OdeSetup, copies: int,
                  contact: ContactParams | None = None, self_contact: SelfContact | None = None):
-        if not isinstance(terrain, Plane):
-            raise ValueError("the ODE witness takes a plane (flat or a slope); score bump fields in MuJoCo")
+        self.hfield = ode_ground(terrain, setup)
         self.lib = library()
         self.spec, self.dt, self.copies = spec, float(setup.dt), int(copies)
         contact = ContactParams(friction=friction) if contact is None else contact
@@ -137,9 +160,15 @@ class OdeEngine(Engine):
             n_segments=spec.n_segments, side=spec.side, mass=spec.mass, hinge_height=spec.hinge_height,
             joint_damping=spec.joint_damping, joint_limit=spec.joint_limit, stops=float(setup.stops),
             self_collision=float(setup.self_collision), mu=friction, ground_erp=g_erp, ground_cfm=g_cfm,
-            self_erp=s_erp, self_cfm=s_cfm, gravity=9.81, slope=float(terrain.slope), blowup_speed=200.0)
+            self_erp=s_erp, self_cfm=s_cfm, gravity=9.81,
+            slope=float(terrain.slope) if self.hfield is None else 0.0, blowup_speed=200.0)
         axes = np.ascontiguousarray(np.asarray(spec.joint_axes, np.float64))
-        self.handle = self.lib.ow_create(ctypes.byref(self.config), _ptr(axes), self.copies)
+        if self.hfield is None:
+            ground = (None, 0, 0, 0.0, 0.0, 0.0)
+        else:
+            heights = np.ascontiguousarray(self.hfield.heights, np.float64)
+            ground = (_ptr(heights), *heights.shape, self.hfield.spacing, *self.hfield.centre)
+        self.handle = self.lib.ow_create(ctypes.byref(self.config), _ptr(axes), self.copies, *ground)
         if not self.handle:
             raise ValueError("the ODE driver rejected the model (sizes out of range)")
         self.system = make_system(spec, dtype=np.float64)
@@ -148,6 +177,11 @@ class OdeEngine(Engine):
         if getattr(self, "handle", None):
             self.lib.ow_destroy(self.handle)
             self.handle = None
+
+    def ground_height(self, x: float, y: float, top: float = 50.0, copy: int = 0) -> float:
+        """Copy ``copy``'s ODE ground height under (x, y), by a ray cast straight down from z = ``top``
+        (length units); NaN if the ray misses (off the height field)."""
+        return float(self.lib.ow_ground_ray(self.handle, int(copy), float(x), float(y), float(top), 2.0 * abs(top) + 1e3))
 
     def reset(self, start: State) -> None:
         kin = Kinematics(Params(self.system, 1), start)
@@ -192,7 +226,8 @@ def ode_evaluate(
     n_steps: int | None = None,
 ) -> Outcome:
     """Score controllers ``params`` (B, P) (or one, (P,)) in ODE; numpy :class:`Outcome` fields of
-    shape (B,) (or scalars).  As :func:`snakejax.witness.mujoco.mujoco_evaluate`, on a plane."""
+    shape (B,) (or scalars).  As :func:`snakejax.witness.mujoco.mujoco_evaluate`, on a plane, a bump field
+    or a height field."""
     setup = OdeSetup() if setup is None else setup
     return witness_evaluate(lambda ground, copies: OdeEngine(spec, ground, friction, setup, copies), params, spec=spec,
                             layout=layout, terrain=terrain, friction=friction, config=config, n_steps=n_steps)

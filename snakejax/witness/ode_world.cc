@@ -9,9 +9,16 @@
 // the axis, and dJointAddHingeTorque turns body 1 along +axis: with body 1 = parent, body 2 = child
 // and the axis -u (u the snakejax axis), ODE's angle and torque are snakejax's q and tau.
 // Viscous joint damping is applied explicitly; stops are ODE's dParamLoStop/HiStop.
-// Contacts: boxes against the ground plane z = slope x (normal (-s, 0, 1)/sqrt(1+s^2)) and, with
-// self-collision, box against box for every non-adjacent pair; soft ERP/CFM per contact, friction
-// dContactApprox1 with coefficient mu.  Stepper: dWorldStep (the big-matrix LCP).
+// Ground: the plane z = slope x (normal (-s, 0, 1)/sqrt(1+s^2)) or, given height samples, an ODE
+// height field over the same world rectangle.  ODE's height field has its heights along its local
+// y axis, width samples along local x and depth samples along local z, centred on the geom: the
+// geom is turned +90 deg about x (local x, y, z -> world x, z, -y), so depth sample j lies at
+// world y = cy + half_y - j spacing, and the caller's rows (row r at y = cy - half_y + r spacing)
+// are stored in reverse.  No wrap; a thick slab below the lowest sample.
+// Contacts: boxes against the ground (up to 4 points a box on the plane, 16 on the height field)
+// and, with self-collision, box against box for every non-adjacent pair; soft ERP/CFM per
+// contact, the same for plane and height field, friction dContactApprox1 with coefficient mu.
+// Stepper: dWorldStep (the big-matrix LCP).
 #include <ode/ode.h>
 #include <cmath>
 #include <cstdarg>
@@ -24,12 +31,15 @@ struct Config {  // every field a double: the ctypes mirror needs no padding rul
     double mu, ground_erp, ground_cfm, self_erp, self_cfm, gravity, slope, blowup_speed;
 };
 
-constexpr int kGroundContacts = 4;
+constexpr int kPlaneContacts = 4;
+constexpr int kHeightfieldContacts = 16;
 constexpr int kSelfContacts = 8;
+constexpr int kMaxContacts = kHeightfieldContacts > kSelfContacts ? kHeightfieldContacts : kSelfContacts;
+constexpr double kHeightfieldThickness = 10.0;  // slab below the lowest sample (length units)
 
 struct Worm {
     dWorldID world;
-    dGeomID plane;
+    dGeomID ground;
     dJointGroupID group;
     std::vector<dBodyID> body;
     std::vector<dGeomID> box;
@@ -39,11 +49,14 @@ struct Worm {
 struct World {
     Config c;
     std::vector<Worm> worms;
+    std::vector<double> heights;  // ODE's sample order (depth-major), shared by every copy
+    dHeightfieldDataID hfield = nullptr;
+    int ground_contacts = kPlaneContacts;
 };
 
 void add_contacts(World *w, Worm &k, dGeomID g1, dGeomID g2, dBodyID b1, dBodyID b2, int max, double erp,
                   double cfm) {
-    dContact con[kSelfContacts];
+    dContact con[kMaxContacts];
     int n = dCollide(g1, g2, max, &con[0].geom, sizeof(dContact));
     for (int i = 0; i < n; i++) {
         con[i].surface.mode = dContactApprox1 | dContactSoftERP | dContactSoftCFM;
@@ -67,23 +80,44 @@ long ow_messages() { return g_messages; }
 int ow_config_size() { return (int)sizeof(Config); }
 
 // A world of `copies` worms; axes: (nj, 3) snakejax hinge axes in the parent frame (straight pose:
-// every frame is the world's).  Returns an opaque handle, or null for bad sizes.
-void *ow_create(const Config *c, const double *axes, int copies) {
+// every frame is the world's).  heights: null for the plane of c->slope, else the ground's
+// (nrow, ncol) samples, row-major, row r at y = cy - half_y + r spacing and column l at
+// x = cx - half_x + l spacing (half_x = (ncol - 1) spacing / 2, half_y = (nrow - 1) spacing / 2).
+// Returns an opaque handle, or null for bad sizes.
+void *ow_create(const Config *c, const double *axes, int copies, const double *heights, int nrow, int ncol,
+                double spacing, double cx, double cy) {
     static bool initialised = false;
     int nb = (int)c->n_segments;
     if (nb < 2 || copies < 1) return nullptr;
+    if (heights && (nrow < 2 || ncol < 2 || !(spacing > 0))) return nullptr;
     if (!initialised) {
         dInitODE2(0);
         dSetMessageHandler(count_message);
         initialised = true;
     }
     World *w = new World{*c, {}};
+    if (heights) {
+        w->heights.resize((size_t)nrow * ncol);
+        for (int r = 0; r < nrow; r++)
+            for (int l = 0; l < ncol; l++) w->heights[(size_t)(nrow - 1 - r) * ncol + l] = heights[(size_t)r * ncol + l];
+        w->hfield = dGeomHeightfieldDataCreate();
+        dGeomHeightfieldDataBuildDouble(w->hfield, w->heights.data(), 0, (ncol - 1) * spacing, (nrow - 1) * spacing,
+                                        ncol, nrow, 1.0, 0.0, kHeightfieldThickness, 0);
+        w->ground_contacts = kHeightfieldContacts;
+    }
     double a = c->side, s = c->slope, inv = 1.0 / std::sqrt(1.0 + s * s);
     for (int k = 0; k < copies; k++) {
         Worm m;
         m.world = dWorldCreate();
         dWorldSetGravity(m.world, 0, 0, -c->gravity);
-        m.plane = dCreatePlane(0, -s * inv, 0, inv, 0);
+        if (w->hfield) {
+            m.ground = dCreateHeightfield(0, w->hfield, 1);
+            dMatrix3 r = {1, 0, 0, 0, 0, 0, -1, 0, 0, 1, 0, 0};  // local (x, y, z) -> world (x, z, -y)
+            dGeomSetRotation(m.ground, r);
+            dGeomSetPosition(m.ground, cx, cy, 0);
+        } else {
+            m.ground = dCreatePlane(0, -s * inv, 0, inv, 0);
+        }
         m.group = dJointGroupCreate(0);
         for (int i = 0; i < nb; i++) {
             dMass mass;
@@ -117,9 +151,10 @@ void ow_destroy(void *handle) {
     for (Worm &m : w->worms) {
         dJointGroupDestroy(m.group);
         for (dGeomID g : m.box) dGeomDestroy(g);
-        dGeomDestroy(m.plane);
+        dGeomDestroy(m.ground);
         dWorldDestroy(m.world);
     }
+    if (w->hfield) dGeomHeightfieldDataDestroy(w->hfield);
     delete w;
 }
 
@@ -154,6 +189,18 @@ void ow_get(void *handle, int k, double *pos, double *quat, double *v, double *o
     }
 }
 
+// Copy k's ground height under (x, y): where a ray cast straight down from z = top, `length` long,
+// meets the ground geom; NaN if it misses.
+double ow_ground_ray(void *handle, int k, double x, double y, double top, double length) {
+    Worm &m = static_cast<World *>(handle)->worms[k];
+    dGeomID ray = dCreateRay(0, length);
+    dGeomRaySet(ray, x, y, top, 0, 0, -1);
+    dContactGeom hit;
+    int n = dCollide(ray, m.ground, 1, &hit, sizeof(dContactGeom));
+    dGeomDestroy(ray);
+    return n > 0 ? (double)hit.pos[2] : NAN;
+}
+
 // One step of copy k under joint torques tau (nj) over dt.  Returns 1 if a body's velocity is
 // then non-finite or past blowup_speed, else 0.
 int ow_step(void *handle, int k, const double *tau, double dt) {
@@ -164,7 +211,7 @@ int ow_step(void *handle, int k, const double *tau, double dt) {
     for (int j = 0; j < nb - 1; j++)
         dJointAddHingeTorque(m.hinge[j], tau[j] - c.joint_damping * dJointGetHingeAngleRate(m.hinge[j]));
     for (int i = 0; i < nb; i++)
-        add_contacts(w, m, m.box[i], m.plane, m.body[i], 0, kGroundContacts, c.ground_erp, c.ground_cfm);
+        add_contacts(w, m, m.box[i], m.ground, m.body[i], 0, w->ground_contacts, c.ground_erp, c.ground_cfm);
     if (c.self_collision != 0)
         for (int i = 0; i < nb; i++)
             for (int l = i + 2; l < nb; l++)
