@@ -44,8 +44,12 @@ def test_a_resting_worm_forgets_its_perturbations_and_a_marching_one_amplifies_t
     assert np.all(a.grad_norm[a.time > 0.05] > 1e-5)
 
 
-def test_evaluate_reports_chaos_and_refuses_bad_counts(capsys):
-    argv = ["evaluate", "lee2009", "--march-time", "0.3", "--max-pause", "0.2", "--cycles", "2", "--chaos", "1",
+def test_evaluate_reports_chaos_and_refuses_bad_counts(capsys, tmp_path):
+    layout = sj.ControllerLayout(n_muscles=1)
+    theta = np.asarray([1.0, 0.0] * (layout.n_nodes // 2) + [1.0] * (layout.n_nodes % 2) + [0.5])
+    path = tmp_path / "small.json"
+    sj.save_controller(path, theta, layout=layout, spec=SMALL, name="small")  # a small worm: a short compile
+    argv = ["evaluate", str(path), "--march-time", "0.3", "--max-pause", "0.2", "--cycles", "2", "--chaos", "1",
             "--json"]
     assert main(argv) == 0
     res = json.loads(capsys.readouterr().out)
