@@ -265,10 +265,23 @@ def test_mujoco_reference_quick_scores_in_both_witnesses_and_resumes(tmp_path):
     assert (tmp_path / "scores.csv").stat().st_mtime_ns == stamp and "mujoco_default:" not in out
 
 
+def _small_gait(tmp_path, n_segments: int = 5) -> str:
+    """A strong tent program on a small worm, written as a controller file: the smoke tests of the
+    cost benchmarks build its small kernels instead of the 10-segment worm's."""
+    import numpy as np
+
+    import snakejax as sj
+
+    spec = sj.WormSpec(n_segments=n_segments, n_muscles=1, muscle_map=((1.0,),) * (n_segments - 1))
+    layout = sj.ControllerLayout(n_muscles=1)
+    theta = np.asarray([1.0, 0.0] * (layout.n_nodes // 2) + [1.0] * (layout.n_nodes % 2) + [0.6])
+    path = tmp_path / "small_gait.json"
+    sj.save_controller(path, theta, layout=layout, spec=spec, name="small_gait")
+    return str(path)
+
+
 def test_collision_cost_quick_reports_both_bodies_in_both_engines(tmp_path):
-    # A tent gait that folds through itself on the permeable body: its kernels are a quarter the
-    # size of the wave gait's (the script's default), the cost question is the same.
-    _run("collision_cost.py", "--gait", "docs/data/permeable_gaits/default_seed0.json", "--out", str(tmp_path))
+    _run("collision_cost.py", "--gait", _small_gait(tmp_path), "--out", str(tmp_path))
     doc = json.loads((tmp_path / "collision_cost.json").read_text())
     rows = doc["results"]
     assert {(r["engine"], r["body"]) for r in rows} == {(e, b) for e in ("kernel", "mujoco") for b in ("solid", "permeable")}
@@ -279,8 +292,7 @@ def test_collision_cost_quick_reports_both_bodies_in_both_engines(tmp_path):
 
 
 def test_relief_cost_quick_times_both_contact_models(tmp_path):
-    # A gait on the permeable body: small kernels to build (the cost question is the same).
-    _run("relief_cost.py", "--gait", "docs/controllers/slope02_wave_seed1.json", "--out", str(tmp_path))
+    _run("relief_cost.py", "--gait", _small_gait(tmp_path), "--out", str(tmp_path))
     doc = json.loads((tmp_path / "relief_cost.json").read_text())
     rows = doc["results"]
     assert {(r["workload"], r["contact"]) for r in rows} == {("gait", "corners"), ("gait", "relief")}

@@ -9,6 +9,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from gradcheck import assert_matches_central_differences
 from jax import lax
 
 import snakejax as sj
@@ -297,17 +298,8 @@ def test_gradient_kernel_matches_jax_and_finite_differences(grad_problem):
     assert np.abs(g_jax).max() > 0
     np.testing.assert_allclose(value, surrogate, rtol=0, atol=1e-10)
     np.testing.assert_allclose(grad, g_jax, rtol=1e-8, atol=1e-8 * np.abs(g_jax).max())
-    checked = 0
-    for j in (0, 3, 10):  # weights (the period has kinks, see snakejax.engine.gradients)
-        fd = {}
-        for h in (1e-5, 1e-6):
-            e = np.zeros(LAYOUT.n_params)
-            e[j] = h
-            fd[h] = (np.asarray(fobj(th + e)) - np.asarray(fobj(th - e))) / (2 * h)
-        smooth = np.abs(fd[1e-5] - fd[1e-6]) <= 1e-3 * (1 + np.abs(fd[1e-6]))  # no contact event in ±h
-        np.testing.assert_allclose(grad[smooth, j], fd[1e-6][smooth], rtol=1e-3, atol=1e-4)
-        checked += int(smooth.sum())
-    assert checked >= 12
+    # Weights only: the period has kinks (see snakejax.engine.gradients).
+    assert_matches_central_differences(fobj, th, grad, (0, 3, 10), min_checked=12)
 
 
 def test_unusable_cache_falls_back_to_the_temporary_directory(monkeypatch, tmp_path):

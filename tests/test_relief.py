@@ -4,6 +4,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from gradcheck import assert_matches_central_differences
 
 import snakejax as sj
 from snakejax.kernel import build
@@ -200,17 +201,7 @@ def test_gradient_kernel_through_the_relief_loop_matches_finite_differences():
     value, grad = (np.asarray(v) for v in fobj.value_and_grad(theta))
     np.testing.assert_array_equal(value, np.asarray(fobj(theta)))
     assert np.abs(grad).max() > 0
-    checked = 0
-    for j in range(layout.n_params):
-        fd = {}
-        for h in (1e-5, 1e-6):
-            e = np.zeros(layout.n_params)
-            e[j] = h
-            fd[h] = (np.asarray(fobj(theta + e)) - np.asarray(fobj(theta - e))) / (2 * h)
-        smooth = np.abs(fd[1e-5] - fd[1e-6]) <= 1e-3 * (1 + np.abs(fd[1e-6]))  # no contact event in ±h
-        np.testing.assert_allclose(grad[smooth, j], fd[1e-6][smooth], rtol=1e-3, atol=1e-4)
-        checked += int(smooth.sum())
-    assert checked >= 16
+    assert_matches_central_differences(fobj, theta, grad, range(layout.n_params), min_checked=16)
 
 
 def test_a_height_field_peak_under_a_face_is_felt_and_a_flat_field_adds_nothing():
