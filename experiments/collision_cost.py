@@ -39,24 +39,10 @@ import common  # noqa: E402
 
 
 def kernel_row(spec, layout, thetas, n_steps, dt, threads, workload, body):
-    import jax.numpy as jnp
-
     import snakejax as sj
-    from snakejax.engine import fused
-    from snakejax.kernel import build
 
-    f = jnp.dtype("float32")
-    t0 = time.perf_counter()
-    avals, leaves = fused.ground_avals_of(sj.Plane(0.0), sj.ContactParams(), f)
-    kern = fused.kernel_evaluator(spec, layout, sj.ObjectiveConfig(), f.name, avals)
-    build_s = time.perf_counter() - t0
-    B = thetas.shape[0]
-    args = fused.kernel_lanes(thetas, np.float32)
-    shared = [np.asarray(x) for x in leaves] + [np.asarray(dt, np.float32)]
-    _, wall, cpu = common.time_kernel(kern, args, shared, n_steps, threads)
-    return dict(engine="kernel", workload=workload, body=body, threads=threads, batch=B, n_steps=n_steps,
-                seconds=wall, cpu_seconds=cpu, candidate_steps_per_s=B * n_steps / wall,
-                candidate_steps_per_cpu_s=B * n_steps / cpu, build_s=build_s, isa=build.vector_isa())
+    row = common.kernel_throughput(spec.with_body(body), layout, thetas, sj.Plane(0.0), n_steps, dt, threads)
+    return dict(workload=workload, body=body, **row)
 
 
 def mujoco_row(spec, ctrl, dt, threads, workload, self_collision):
@@ -117,26 +103,19 @@ def main(argv=None):
     if args.quick:
         args.batch, args.steps = 64, 200
     common.setup_jax()
-    import jax
 
     import snakejax as sj
     from snakejax.kernel import build
 
     dt = float(sj.DEFAULT_DT)
     saved = sj.resolve_controller(args.gait)
-    base = sj.ControllerLayout()
-    workloads = {
-        "random": (sj.WormSpec(), base, np.asarray(base.sample(jax.random.PRNGKey(0), (args.batch,)), np.float64)),
-        "folding": (saved.spec, saved.layout, common.nudged(saved.params, saved.layout, 1e-4, args.batch)),
-    }
+    workloads = common.cost_workloads(args.gait, "folding", args.batch, args.quick)
     threads_list = (2,) if args.quick else (1, 2)
-    if args.quick:
-        del workloads["random"]
     rows = []
     for workload, (spec, layout, thetas) in workloads.items():
         for body in ("permeable", "solid"):
             for threads in threads_list:
-                rows.append(kernel_row(spec.with_body(body), layout, thetas, args.steps, dt, threads, workload, body))
+                rows.append(kernel_row(spec, layout, thetas, args.steps, dt, threads, workload, body))
                 print(f"kernel {workload} {body} {threads} thr: {rows[-1]['candidate_steps_per_s']:.3g} steps/s",
                       flush=True)
         ctrl = (wave_controls(spec, args.steps, dt, args.batch) if workload == "random"

@@ -22,6 +22,7 @@ import io
 import math
 import os
 import pathlib
+import time
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 """Repository root (controller defaults below are relative to it)."""
@@ -81,6 +82,50 @@ def time_kernel(kern, lane_args, shared_args, n_steps: int, threads: int, repeat
         kern.numpy(lane_args, shared_args, n_steps, threads=threads)
         best = min(best, (time.perf_counter() - w0, time.process_time() - c0), key=lambda x: x[0])
     return (out, *best)
+
+
+def kernel_throughput(spec, layout, thetas, terrain, n_steps: int, dt: float, threads: int) -> dict:
+    """Build (or load) the float32 fused kernel of the default objective for ``spec`` and ``layout`` on
+    ``terrain`` and time it on ``thetas`` (B, P) (:func:`time_kernel`; every lane its own field of a
+    seeded terrain): rates per wall and per CPU second, build seconds, the kernel's size, the ISA."""
+    import jax.numpy as jnp
+    import numpy as np
+
+    import snakejax as sj
+    from snakejax.engine import fused
+    from snakejax.kernel import build
+
+    f = jnp.dtype("float32")
+    t0 = time.perf_counter()
+    avals, leaves = fused.ground_avals_of(terrain, sj.ContactParams(), f)
+    kern = fused.kernel_evaluator(spec, layout, sj.ObjectiveConfig(), f.name, avals)
+    build_s = time.perf_counter() - t0
+    B = thetas.shape[0]
+    args = fused.kernel_lanes(thetas, np.float32, seeds=fused.lane_seeds(terrain, B))
+    shared = [np.asarray(x) for x in leaves] + [np.asarray(dt, np.float32)]
+    _, wall, cpu = time_kernel(kern, args, shared, n_steps, threads)
+    return dict(engine="kernel", threads=threads, batch=B, n_steps=n_steps, seconds=wall, cpu_seconds=cpu,
+                candidate_steps_per_s=B * n_steps / wall, candidate_steps_per_cpu_s=B * n_steps / cpu,
+                build_s=build_s, build_compile_s=kern.build_seconds,
+                library_bytes=pathlib.Path(kern.library).stat().st_size, source_bytes=len(kern.source),
+                isa=build.vector_isa())
+
+
+def cost_workloads(gait: str, label: str, batch: int, quick: bool) -> dict:
+    """The cost benchmarks' workloads, ``{name: (spec, layout, thetas (batch, P))}``: ``random``
+    (random controllers of the original's 3-muscle layout on the default worm; left out when
+    ``quick``) and ``label`` (``batch`` nudged copies of the controller ``gait`` on its own body)."""
+    import jax
+    import numpy as np
+
+    import snakejax as sj
+
+    saved = sj.resolve_controller(gait)
+    base = sj.ControllerLayout()
+    out = {} if quick else {
+        "random": (sj.WormSpec(), base, np.asarray(base.sample(jax.random.PRNGKey(0), (batch,)), np.float64))}
+    out[label] = (saved.spec, saved.layout, nudged(saved.params, saved.layout, 1e-4, batch))
+    return out
 
 
 def objective_config(quick: bool = False, march_time=None, max_pause=None, n_cycles=None, **gait):

@@ -29,7 +29,6 @@ import dataclasses
 import json
 import pathlib
 import sys
-import time
 
 import numpy as np
 
@@ -38,27 +37,9 @@ import common  # noqa: E402
 
 
 def kernel_row(spec, layout, thetas, terrain, n_steps, dt, threads, workload, relief):
-    import jax.numpy as jnp
-
-    import snakejax as sj
-    from snakejax.engine import fused
-    from snakejax.kernel import build
-
-    f = jnp.dtype("float32")
-    spec = dataclasses.replace(spec, relief_contact=relief)
-    t0 = time.perf_counter()
-    avals, leaves = fused.ground_avals_of(terrain, sj.ContactParams(), f)
-    kern = fused.kernel_evaluator(spec, layout, sj.ObjectiveConfig(), f.name, avals)
-    build_s = time.perf_counter() - t0
-    B = thetas.shape[0]
-    args = fused.kernel_lanes(thetas, np.float32, seeds=fused.lane_seeds(terrain, B))
-    shared = [np.asarray(x) for x in leaves] + [np.asarray(dt, np.float32)]
-    _, wall, cpu = common.time_kernel(kern, args, shared, n_steps, threads)
-    return dict(engine="kernel", workload=workload, contact="relief" if relief else "corners", threads=threads,
-                batch=B, n_steps=n_steps, seconds=wall, cpu_seconds=cpu, candidate_steps_per_s=B * n_steps / wall,
-                candidate_steps_per_cpu_s=B * n_steps / cpu, build_s=build_s, build_compile_s=kern.build_seconds,
-                library_bytes=pathlib.Path(kern.library).stat().st_size, source_bytes=len(kern.source),
-                isa=build.vector_isa())
+    row = common.kernel_throughput(dataclasses.replace(spec, relief_contact=relief), layout, thetas, terrain, n_steps,
+                                   dt, threads)
+    return dict(workload=workload, contact="relief" if relief else "corners", **row)
 
 
 def main(argv=None):
@@ -74,22 +55,14 @@ def main(argv=None):
     if args.quick:
         args.batch, args.steps = 64, 200
     common.setup_jax()
-    import jax
 
     import snakejax as sj
     from snakejax.kernel import build
 
     dt = float(sj.DEFAULT_DT)
     terrain = sj.Bumps(seed=np.arange(args.batch, dtype=np.int32))
-    saved = sj.resolve_controller(args.gait)
-    base = sj.ControllerLayout()
-    workloads = {
-        "random": (sj.WormSpec(), base, np.asarray(base.sample(jax.random.PRNGKey(0), (args.batch,)), np.float64)),
-        "gait": (saved.spec, saved.layout, common.nudged(saved.params, saved.layout, 1e-4, args.batch)),
-    }
+    workloads = common.cost_workloads(args.gait, "gait", args.batch, args.quick)
     threads_list = (2,) if args.quick else (1, 2)
-    if args.quick:
-        del workloads["random"]
     rows = []
     for workload, (spec, layout, thetas) in workloads.items():
         for relief in (False, True):
